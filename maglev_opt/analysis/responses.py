@@ -1,0 +1,187 @@
+"""Exact time and frequency responses of a closed loop (scipy matrix exponentials, no ODE solver).
+
+Every scenario input is piecewise linear in time, so a first-order-hold step
+through the augmented matrix exponential is exact at every sample, and the
+response can be evaluated exactly at any instant. Peaks are found on a grid
+and then refined by a bounded scalar search on that exact evaluation, so a
+peak between samples is not missed. This path is independent of the CasADi
+transcription the tuner uses; tests make each check the other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from ..model.closed_loop import INPUT_NAMES, OUTPUT_NAMES, StateSpace
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Piecewise-linear inputs: ``values[k]`` (one column per input) at ``times[k]``, linear in between."""
+
+    name: str
+    times: tuple[float, ...]
+    values: tuple[tuple[float, ...], ...]
+    description: str = ""
+
+    @property
+    def horizon(self) -> float:
+        return self.times[-1]
+
+    def input_at(self, t: float) -> np.ndarray:
+        v = np.asarray(self.values)
+        return np.array([np.interp(t, self.times, v[:, j]) for j in range(v.shape[1])])
+
+    def extended(self, horizon: float) -> Scenario:
+        """The same inputs held at their last value up to ``horizon``."""
+        if horizon <= self.horizon:
+            return self
+        return Scenario(self.name, self.times + (horizon,), self.values + (self.values[-1],), self.description)
+
+    @staticmethod
+    def sum(name: str, parts: list[Scenario], description: str = "") -> Scenario:
+        """Superpose scenarios (each held after its own horizon), on the union of their breakpoints."""
+        horizon = max(p.horizon for p in parts)
+        parts = [p.extended(horizon) for p in parts]
+        times = sorted({t for p in parts for t in p.times})
+        values = [tuple(np.sum([p.input_at(t) for p in parts], axis=0)) for t in times]
+        return Scenario(name, tuple(times), tuple(values), description)
+
+
+def worksheet_scenarios(problem) -> dict[str, Scenario]:
+    """The gust, descent and step-irregularity scenarios of a problem, and their sum."""
+    sc = problem.scenarios
+    gust = Scenario("gust", (0.0, sc.gust.horizon), ((sc.gust.force, 0.0), (sc.gust.force, 0.0)),
+                    "step disturbance force Fd")
+    descent_times = (0.0, sc.descent.duration) + ((sc.descent.horizon,) if sc.descent.horizon > sc.descent.duration else ())
+    descent_values = ((0.0, 0.0), (0.0, -sc.descent.drop)) + (((0.0, -sc.descent.drop),) if len(descent_times) == 3 else ())
+    if sc.descent.horizon < sc.descent.duration:
+        slope = -sc.descent.drop / sc.descent.duration
+        descent_times = (0.0, sc.descent.horizon)
+        descent_values = ((0.0, 0.0), (0.0, slope * sc.descent.horizon))
+    descent = Scenario("descent", descent_times, descent_values, "guideway descending as a ramp, then level")
+    step = Scenario("step", (0.0, sc.step.horizon), ((0.0, sc.step.height), (0.0, sc.step.height)),
+                    "guideway step irregularity")
+    combined = Scenario.sum("combined", [gust, descent, step], "gust + descent + step at once")
+    return {"gust": gust, "descent": descent, "step": step, "combined": combined}
+
+
+def _augmented(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """[[A, B, 0], [0, 0, I], [0, 0, 0]]: its exponential propagates state, input and input slope."""
+    n, m = B.shape
+    M = np.zeros((n + 2 * m, n + 2 * m))
+    M[:n, :n] = A
+    M[:n, n:n + m] = B
+    M[n:n + m, n + m:] = np.eye(m)
+    return M
+
+
+@dataclass(frozen=True)
+class Response:
+    """Outputs on a time grid, plus exact evaluation at any instant."""
+
+    system: StateSpace
+    scenario: Scenario
+    t: np.ndarray
+    y: np.ndarray  # (len(t), n_outputs)
+    _segment_states: tuple  # augmented state at the start of each segment
+
+    def output(self, name: str) -> np.ndarray:
+        return self.y[:, self.system.output_names.index(name)]
+
+    def exact(self, t: float) -> np.ndarray:
+        """All outputs at time ``t``, from the segment's start by one matrix exponential."""
+        times = self.scenario.times
+        k = min(int(np.searchsorted(times, t, side="right")) - 1, len(times) - 2)
+        k = max(k, 0)
+        n, m = self.system.B.shape
+        z = scipy.linalg.expm(_augmented(self.system.A, self.system.B) * (t - times[k])) @ self._segment_states[k]
+        return self.system.C @ z[:n] + self.system.D @ z[n:n + m]
+
+    def peak(self, name: str) -> tuple[float, float]:
+        """(time, signed value) of the largest |output|, refined between samples."""
+        i = self.system.output_names.index(name)
+        series = np.abs(self.y[:, i])
+        j = int(np.argmax(series))
+        lo, hi = self.t[max(j - 1, 0)], self.t[min(j + 1, len(self.t) - 1)]
+        best_t, best_v = self.t[j], self.y[j, i]
+        if hi > lo:
+            res = scipy.optimize.minimize_scalar(lambda s: -abs(self.exact(s)[i]), bounds=(lo, hi), method="bounded",
+                                                 options={"xatol": 1e-10 * max(1.0, hi)})
+            value = self.exact(res.x)[i]
+            if abs(value) > abs(best_v):
+                best_t, best_v = float(res.x), float(value)
+        return float(best_t), float(best_v)
+
+
+def simulate(system: StateSpace, scenario: Scenario, samples_per_second: float = 2000.0, min_samples: int = 400) -> Response:
+    """Exact response from rest; every breakpoint of the scenario is a sample."""
+    n, m = system.B.shape
+    M = _augmented(system.A, system.B)
+    times, values = scenario.times, np.asarray(scenario.values, dtype=float)
+    total = max(min_samples, int(np.ceil(scenario.horizon * samples_per_second)))
+    t_all, y_all, starts = [], [], []
+    x = np.zeros(n)
+    for k in range(len(times) - 1):
+        t0, t1 = times[k], times[k + 1]
+        steps = max(1, int(round(total * (t1 - t0) / scenario.horizon)))
+        slope = (values[k + 1] - values[k]) / (t1 - t0)
+        z = np.concatenate([x, values[k], slope])
+        starts.append(z.copy())
+        E = scipy.linalg.expm(M * ((t1 - t0) / steps))
+        for s in range(steps + (k == len(times) - 2)):
+            t_all.append(t0 + (t1 - t0) * s / steps)
+            y_all.append(system.C @ z[:n] + system.D @ z[n:n + m])
+            z = E @ z
+        # restart the next segment from the exact state at t1 (not the accumulated product)
+        x = (scipy.linalg.expm(M * (t1 - t0)) @ starts[-1])[:n]
+    return Response(system, scenario, np.array(t_all), np.array(y_all), tuple(starts))
+
+
+def scenario_metrics(response: Response, end_of_ramp: float | None = None) -> dict:
+    """Peak gap error, peak control-coil ampere-turns (with times) and final values, in SI."""
+    t_gap, gap = response.peak("gap_error")
+    t_coil, coil = response.peak("coil_ampere_turns")
+    t_sc, sc = response.peak("sc_ampere_turns")
+    t_acc, acc = response.peak("acceleration")
+    final = response.exact(response.scenario.horizon)
+    metrics = {
+        "peak_gap_error": abs(gap),
+        "peak_gap_error_signed": gap,
+        "peak_gap_error_time": t_gap,
+        "peak_coil_current": abs(coil),
+        "peak_coil_current_time": t_coil,
+        "peak_sc_current": abs(sc),
+        "peak_sc_current_time": t_sc,
+        "peak_acceleration": abs(acc),
+        "final_gap_error": float(final[0]),
+        "horizon": response.scenario.horizon,
+    }
+    if end_of_ramp is not None:
+        metrics["gap_error_at_end_of_descent"] = float(response.exact(end_of_ramp)[0])
+    return metrics
+
+
+SCENARIO_UNITS = {
+    "peak_gap_error": "m", "peak_gap_error_signed": "m", "peak_gap_error_time": "s",
+    "peak_coil_current": "A", "peak_coil_current_time": "s", "peak_sc_current": "A",
+    "peak_sc_current_time": "s", "peak_acceleration": "m/s^2", "final_gap_error": "m",
+    "horizon": "s", "gap_error_at_end_of_descent": "m",
+}
+
+
+def frequency_response(system: StateSpace, omega: np.ndarray) -> np.ndarray:
+    """Complex response C (jw I - A)^-1 B + D, shape (n_outputs, n_inputs, len(omega))."""
+    n = system.A.shape[0]
+    out = np.empty((system.C.shape[0], system.B.shape[1], len(omega)), dtype=complex)
+    for k, w in enumerate(omega):
+        out[:, :, k] = system.C @ np.linalg.solve(1j * w * np.eye(n) - system.A, system.B) + system.D
+    return out
+
+
+__all__ = ["Scenario", "Response", "simulate", "scenario_metrics", "frequency_response", "worksheet_scenarios",
+           "INPUT_NAMES", "OUTPUT_NAMES", "SCENARIO_UNITS"]

@@ -1,0 +1,50 @@
+"""``maglev-opt analytic``: the worksheet's closed-form design, evaluated exactly."""
+
+from __future__ import annotations
+
+from ..jobs.analytic import analytic_study
+from ..problem import load_problem
+from ..report.text import Display, scenario_rows, table
+
+
+def add_parser(sub, add_problem_arguments) -> None:
+    p = sub.add_parser("analytic", help="closed-form gains for the problem's damping and bandwidth")
+    add_problem_arguments(p)
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from .main import dumps, write_summary
+
+    problem = load_problem(args.problem, args.overrides)
+    study = analytic_study(problem)
+    result = study.to_dict()
+    if args.out is not None:
+        write_summary(args.out, result, problem)
+        study.write_figures(args.out)
+    if args.json:
+        print(dumps(result))
+    else:
+        print(render(study, result))
+        if args.out is not None:
+            print(f"\nwrote {args.out}/summary.json and figures (PNG, SVG)")
+    return 0
+
+
+def render(study, result: dict) -> str:
+    show = Display(study.problem.display)
+    g = study.design.gains
+    p = study.model.plant
+    poles = ", ".join(f"{q['re']:.6g}{q['im']:+.6g}j" if q["im"] else f"{q['re']:.6g}" for q in result["closed_loop_poles"])
+    parts = [
+        f"maglev-opt analytic: {study.problem.name} ({study.problem.mode} mode)",
+        table([("mass", show.mass(p.mass)), ("Kz", show.stiffness(p.stiffness)), ("KIc", show.current_gain(p.current_gain)),
+               ("plant from", p.derivation), ("wOL", f"{study.design.omega_ol:.9g} rad/s")], "Plant"),
+        table([("Ka", f"{g.Ka:.8g} s^2"), ("Kv", f"{g.Kv:.8g} s"), ("Ki", f"{g.Ki:.9g} 1/s"),
+               ("Kf", f"{show.kf(g.Kf)}  ({g.Kf:.8g} A/m)"), ("wz", f"{study.design.omega_z:.8g} rad/s")], "Closed-form gains"),
+        table([("poles", poles + " rad/s")], "Closed loop"),
+        table(scenario_rows(result["scenarios"], show), "Responses (exact)"),
+    ]
+    listed = result["corrections"] or ["none (worksheet mode reproduces the slips)"]
+    parts.append(table([(str(i + 1), c) for i, c in enumerate(listed)], "Corrections applied"))
+    return "\n\n".join(parts)

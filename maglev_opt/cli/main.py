@@ -1,0 +1,85 @@
+"""``maglev-opt`` command line: one sub-command per job, errors as one line and an exit code."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from ..errors import DesignFailure, MaglevError
+from . import analytic as analytic_cmd
+from . import keys as keys_cmd
+
+COMMANDS = [analytic_cmd, keys_cmd]
+
+
+def add_problem_arguments(parser: argparse.ArgumentParser, *, default_problem: str | None = None) -> None:
+    """PROBLEM, --set, --json and --out, shared by every job."""
+    if default_problem is None:
+        parser.add_argument("problem", metavar="PROBLEM", help="problem file (TOML)")
+    else:
+        parser.add_argument("problem", metavar="PROBLEM", nargs="?", default=default_problem, help=f"problem file (default {default_problem})")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help='override a problem key, e.g. --set plant.mass="3000 slug" (repeatable)')
+    parser.add_argument("--json", action="store_true", help="print one JSON object (SI units) on stdout")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write summary.json and figures into DIR")
+
+
+def _finite(obj):
+    """JSON has no NaN/inf: write them as null so every consumer can parse the output."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def dumps(result: dict) -> str:
+    return json.dumps(_finite(result), indent=2, sort_keys=False)
+
+
+def write_summary(out_dir: Path, result: dict, problem=None) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "summary.json"
+    path.write_text(dumps(result) + "\n")
+    if problem is not None:
+        (out_dir / "problem.toml").write_text(problem.to_toml())
+    return path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="maglev-opt", description="Levitation-control design for an EMS maglev train.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in COMMANDS:
+        module.add_parser(sub, add_problem_arguments)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except DesignFailure as exc:
+        # Nothing computed is lost: the partial result goes where the full one would have.
+        if exc.result is not None:
+            if getattr(args, "out", None) is not None:
+                write_summary(args.out, exc.result)
+            if getattr(args, "json", False):
+                print(dumps(exc.result))
+        print(f"maglev-opt: design failure: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except MaglevError as exc:
+        print(f"maglev-opt: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("maglev-opt: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""Typed exceptions shared by every layer: bad input (exit 2) and design failures (exit 1)."""
+
+from __future__ import annotations
+
+
+class MaglevError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+    exit_code = 1
+
+
+class ProblemError(MaglevError):
+    """A problem file (or a --set override) is malformed.
+
+    The message always names the file, the key and the fix, because the user
+    has to be able to repair the file from that one line alone.
+    """
+
+    exit_code = 2
+
+    def __init__(self, source: str, key: str, message: str, fix: str):
+        self.source = source
+        self.key = key
+        self.fix = fix
+        where = f"{source}: {key}" if key else source
+        super().__init__(f"{where}: {message}; fix: {fix}")
+
+
+class UsageError(MaglevError):
+    """The command line itself is wrong (a missing file, a bad flag value)."""
+
+    exit_code = 2
+
+
+class DesignFailure(MaglevError):
+    """A design could not be produced or certified (infeasible, unstable, not certified).
+
+    Carries the partial result so that nothing already computed is lost: the CLI
+    still writes it out before exiting with code 1.
+    """
+
+    exit_code = 1
+
+    def __init__(self, message: str, result: dict | None = None):
+        self.result = result
+        super().__init__(message)

@@ -1,0 +1,227 @@
+"""The one description of the levitation loop: a CasADi Function symbolic in gains, plant and loop dynamics.
+
+Every consumer (closed-form evaluation, the NLP tuner, the LMI certificates,
+the sweeps and the vehicle model) gets its matrices from here.
+
+The loop (worksheet section 2, x toward the rail, g the rail position):
+
+    e   = g - x - Kv v - Ka a              filtered gap error (measured: gap and acceleration)
+    e_c = delay(sensor(e))                 what the controller sees (identity for an ideal loop)
+    Ic  = coil(Kf e_c) + Kf x3,  x3' = Ki e_c   control coil + superconducting integrator
+    m a = Kz (x - g) + KIc Ic + Fd         force balance (stiffness on the gap: slip 2 corrected)
+
+With an ideal loop ``a`` appears on both sides (an algebraic loop); it is
+solved symbolically here rather than by hand, so the same code covers loops
+with and without coil lag, sensor filter and delay.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+GAIN_NAMES = ("Ka", "Kv", "Ki", "Kf")
+PLANT_NAMES = ("m", "Kz", "KIc")
+LOOP_NAMES = ("coil_time_constant", "sensor_bandwidth", "delay")
+INPUT_NAMES = ("Fd", "g")
+OUTPUT_NAMES = ("gap_error", "coil_ampere_turns", "sc_ampere_turns", "acceleration")
+#: SI unit of each output per unit of each input, for the units map of machine outputs.
+OUTPUT_UNITS = {"gap_error": "m", "coil_ampere_turns": "A", "sc_ampere_turns": "A", "acceleration": "m/s^2"}
+
+
+@dataclass(frozen=True)
+class LoopStructure:
+    """Which dynamics the loop contains; each distinct structure is one cached CasADi Function.
+
+    ``stiffness_on_gap`` and ``disturbance_over_D`` are the physics-mode corrections
+    of worksheet slips 2 and 1; worksheet mode turns both off and has no loop dynamics.
+    """
+
+    coil_lag: bool = False
+    sensor_filter: bool = False
+    pade_order: int = 0
+    stiffness_on_gap: bool = True
+    disturbance_over_D: bool = True
+
+    def __post_init__(self):
+        if not self.disturbance_over_D and (self.coil_lag or self.sensor_filter or self.pade_order):
+            raise ValueError("the worksheet's Fd/m slip is defined only for the ideal loop")
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        names = ["x", "v", "x3"]
+        if self.coil_lag:
+            names.append("coil")
+        if self.sensor_filter:
+            names.append("sensor")
+        names += [f"pade{k}" for k in range(self.pade_order)]
+        return tuple(names)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @classmethod
+    def worksheet(cls) -> LoopStructure:
+        return cls(stiffness_on_gap=False, disturbance_over_D=False)
+
+    @classmethod
+    def physics(cls, coil_time_constant: float = 0.0, sensor_bandwidth: float = 0.0, delay: float = 0.0, pade_order: int = 2) -> LoopStructure:
+        return cls(coil_lag=coil_time_constant > 0, sensor_filter=sensor_bandwidth > 0, pade_order=pade_order if delay > 0 else 0)
+
+
+def pade_state_space(delay: ca.SX, order: int) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """State-space (controllable canonical form) of the order-n Pade approximant of exp(-s T), symbolic in T."""
+    c = [math.factorial(2 * order - k) * math.factorial(order) / (math.factorial(2 * order) * math.factorial(k) * math.factorial(order - k)) for k in range(order + 1)]
+    lead = c[order] * delay**order
+    den = [c[k] * delay**k / lead for k in range(order)]  # monic denominator, low powers first
+    num = [c[k] * (-delay) ** k / lead for k in range(order + 1)]
+    d0 = num[order]  # (-1)^order: the all-pass's feedthrough
+    A = ca.SX.zeros(order, order)
+    for k in range(order - 1):
+        A[k, k + 1] = 1
+    for k in range(order):
+        A[order - 1, k] = -den[k]
+    B = ca.SX.zeros(order, 1)
+    B[order - 1] = 1
+    C = ca.SX.zeros(1, order)
+    for k in range(order):
+        C[0, k] = num[k] - d0 * den[k]
+    return A, B, C, ca.SX(d0)
+
+
+def _loop_equations(structure: LoopStructure, broken: bool):
+    """Symbols and equations shared by the closed loop and the loop broken at the magnet's ampere-turns."""
+    gains = ca.SX.sym("gains", 4)
+    plant = ca.SX.sym("plant", 3)
+    loop = ca.SX.sym("loop", 3)
+    Ka, Kv, Ki, Kf = (gains[i] for i in range(4))
+    m, Kz, KIc = (plant[i] for i in range(3))
+    tau, w_sensor, delay = (loop[i] for i in range(3))
+
+    X = ca.SX.sym("X", structure.n_states)
+    U = ca.SX.sym("U", 3 if broken else 2)  # Fd, g (and the injected ampere-turns when broken)
+    W = ca.SX.sym("W", 2)  # algebraic: acceleration a, filtered gap error e
+    x, v, x3 = X[0], X[1], X[2]
+    Fd, g = U[0], U[1]
+    a, e = W[0], W[1]
+
+    rates = [v, a]
+    idx = 3
+    coil = X[idx] if structure.coil_lag else None
+    idx += structure.coil_lag
+    signal = e
+    sensor_rate = None
+    if structure.sensor_filter:
+        sensor_rate = w_sensor * (e - X[idx])
+        signal = X[idx]
+        idx += 1
+    pade_rate = None
+    if structure.pade_order:
+        Ap, Bp, Cp, Dp = pade_state_space(delay, structure.pade_order)
+        p = X[idx: idx + structure.pade_order]
+        pade_rate = ca.mtimes(Ap, p) + Bp * signal
+        signal = ca.mtimes(Cp, p) + Dp * signal
+    e_c = signal
+
+    command = Kf * e_c
+    coil_ampere_turns = coil if structure.coil_lag else command
+    sc_ampere_turns = Kf * x3
+    controller_ampere_turns = coil_ampere_turns + sc_ampere_turns
+    magnet_ampere_turns = U[2] if broken else controller_ampere_turns
+
+    spring = Kz * (x - g) if structure.stiffness_on_gap else Kz * x
+    # Slip 1: the worksheet's eq. 17 divides Fd by m although the algebraic loop
+    # divides everything else by D = m + Kf KIc Ka. Scaling Fd by D/m reproduces it.
+    disturbance = Fd if structure.disturbance_over_D else Fd * (m + Kf * KIc * Ka) / m
+    residual = ca.vertcat(
+        m * a - (spring + KIc * magnet_ampere_turns + disturbance),
+        e - (g - x - Kv * v - Ka * a),
+    )
+    # The residual is linear in W: W = -J^-1 r(W = 0).
+    J = ca.jacobian(residual, W)
+    W_solved = -ca.solve(J, ca.substitute(residual, W, ca.SX.zeros(2)))
+
+    rates.append(Ki * e_c)
+    if structure.coil_lag:
+        rates.append((command - coil) / tau)
+    if sensor_rate is not None:
+        rates.append(sensor_rate)
+    if pade_rate is not None:
+        rates.append(pade_rate)
+    xdot = ca.substitute(ca.vertcat(*rates), W, W_solved)
+    if broken:
+        outputs = ca.vertcat(controller_ampere_turns)
+    else:
+        outputs = ca.vertcat(g - x, coil_ampere_turns, sc_ampere_turns, a)
+    outputs = ca.substitute(outputs, W, W_solved)
+    mats = [ca.jacobian(xdot, X), ca.jacobian(xdot, U), ca.jacobian(outputs, X), ca.jacobian(outputs, U)]
+    # The loop is linear, so the Jacobians do not depend on X and U; drop them from the graph.
+    mats = [ca.substitute(M, ca.vertcat(X, U), ca.SX.zeros(X.numel() + U.numel())) for M in mats]
+    return [gains, plant, loop], mats
+
+
+@cache
+def closed_loop_function(structure: LoopStructure) -> ca.Function:
+    """CasADi Function ``closed_loop(gains, plant, loop)`` -> (A, B, C, D).
+
+    gains = [Ka, Kv, Ki, Kf], plant = [m, Kz, KIc],
+    loop = [coil_time_constant, sensor_bandwidth, delay] (entries of absent dynamics are ignored).
+    Inputs (Fd, g); outputs (gap_error, coil_ampere_turns, sc_ampere_turns, acceleration); all SI.
+    """
+    args, mats = _loop_equations(structure, broken=False)
+    return ca.Function("closed_loop", args, mats, ["gains", "plant", "loop"], ["A", "B", "C", "D"])
+
+
+@cache
+def loop_gain_function(structure: LoopStructure) -> ca.Function:
+    """The same loop broken at the magnet's ampere-turns: inputs (Fd, g, Ic_injected), output the controller's Ic.
+
+    The loop gain is L(s) = -G(s) from Ic_injected to the controller's output;
+    margins and sensitivity are measured at this point, the one physical actuator.
+    """
+    args, mats = _loop_equations(structure, broken=True)
+    return ca.Function("loop_gain", args, mats, ["gains", "plant", "loop"], ["A", "B", "C", "D"])
+
+
+@dataclass(frozen=True)
+class StateSpace:
+    """A numeric closed loop with named signals (SI)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...] = INPUT_NAMES
+    output_names: tuple[str, ...] = OUTPUT_NAMES
+
+    @property
+    def poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+    @property
+    def spectral_abscissa(self) -> float:
+        return float(np.max(self.poles.real))
+
+    def channel(self, output: str, input: str) -> StateSpace:
+        """The SISO sub-system from one named input to one named output."""
+        i, j = self.output_names.index(output), self.input_names.index(input)
+        return StateSpace(self.A, self.B[:, [j]], self.C[[i], :], self.D[[i]][:, [j]], self.state_names, (input,), (output,))
+
+
+def evaluate(structure: LoopStructure, gains, plant, loop=(0.0, 0.0, 0.0)) -> StateSpace:
+    """Numeric closed loop for given gains [Ka, Kv, Ki, Kf], plant [m, Kz, KIc] and loop dynamics."""
+    A, B, C, D = (np.array(M, dtype=float) for M in closed_loop_function(structure)(gains, plant, loop))
+    return StateSpace(A, B, C, D, structure.state_names)
+
+
+def evaluate_loop_gain(structure: LoopStructure, gains, plant, loop=(0.0, 0.0, 0.0)) -> StateSpace:
+    """Numeric loop broken at the magnet: the SISO system Ic_injected -> -Ic_controller is L(s)."""
+    A, B, C, D = (np.array(M, dtype=float) for M in loop_gain_function(structure)(gains, plant, loop))
+    # L = -G(Ic_injected -> Ic_controller): negate so that L is the conventional loop gain.
+    return StateSpace(A, B[:, [2]], -C, -D[:, [2]], structure.state_names, ("Ic_injected",), ("loop_gain",))

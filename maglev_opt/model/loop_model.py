@@ -1,0 +1,63 @@
+"""From a validated problem to the loop the numerics use: structure, plant parameters and the slips corrected."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..problem import Problem
+from .closed_loop import LoopStructure, StateSpace, evaluate, evaluate_loop_gain
+from .magnet import OperatingPoint, operating_point
+
+CORRECTIONS = {
+    1: "slip 1: the gust enters through 1/D = 1/(m + Kf KIc Ka), as the algebraic loop requires, not 1/m (worksheet eq. 17)",
+    2: "slip 2: the magnet stiffness acts on the gap, Kz (x - g), not on the absolute position Kz x",
+    4: "slip 4: one cant angle is used for module forces, pitch and yaw (the worksheet mixes 37 and 35 deg)",
+}
+WORKSHEET_SLIPS = {
+    1: "slip 1 kept: Fd divided by m instead of D in eq. 17 (gust peak 0.0038 in instead of 0.00142 in)",
+    2: "slip 2 kept: stiffness on absolute position, Kz x",
+    3: "slip 3: part 1 (m 50500, Kz 281000, KI 3372000) and part 2.5 parameter sets disagree; part 2.5 is used",
+    4: "slip 4 kept: 37 deg in the pitch equation, 35 deg elsewhere",
+    5: "slip 5: Kv printed as 1/wz; the numbers (and this tool) use Kv = 2/wz",
+}
+
+
+@dataclass(frozen=True)
+class LoopModel:
+    """Everything needed to evaluate the problem's closed loop for any gains."""
+
+    structure: LoopStructure
+    plant: OperatingPoint
+    loop_parameters: tuple[float, float, float]
+    corrections: tuple[str, ...]
+    notes: tuple[str, ...]
+
+    def closed_loop(self, gains, plant: OperatingPoint | None = None) -> StateSpace:
+        return evaluate(self.structure, list(gains), (plant or self.plant).parameters, list(self.loop_parameters))
+
+    def loop_gain(self, gains, plant: OperatingPoint | None = None) -> StateSpace:
+        return evaluate_loop_gain(self.structure, list(gains), (plant or self.plant).parameters, list(self.loop_parameters))
+
+    @property
+    def ideal(self) -> LoopModel:
+        """The same plant with coil, sensor and delay dynamics removed (the closed form's assumption)."""
+        s = self.structure
+        return LoopModel(LoopStructure(stiffness_on_gap=s.stiffness_on_gap, disturbance_over_D=s.disturbance_over_D),
+                         self.plant, (0.0, 0.0, 0.0), self.corrections, self.notes)
+
+
+def loop_model(problem: Problem) -> LoopModel:
+    """The loop a problem describes, in its mode."""
+    plant = operating_point(problem.plant)
+    loop = problem.loop
+    if problem.mode == "worksheet":
+        notes = tuple(WORKSHEET_SLIPS.values())
+        if loop.coil_time_constant or loop.sensor_bandwidth or loop.delay:
+            notes += ("worksheet mode: the [loop] dynamics in the problem file are ignored (the worksheet's loop is ideal)",)
+        return LoopModel(LoopStructure.worksheet(), plant, (0.0, 0.0, 0.0), (), notes)
+    structure = LoopStructure.physics(loop.coil_time_constant, loop.sensor_bandwidth, loop.delay, loop.pade_order)
+    notes = (WORKSHEET_SLIPS[5],)
+    if plant.derivation == "first principles":
+        notes += ("Kz and KIc derived from first principles: Kz = 2 F0 / z0, KIc = 2 F0 / I0 (CasADi Jacobian of K I^2 / z^2)",)
+    return LoopModel(structure, plant, (loop.coil_time_constant, loop.sensor_bandwidth, loop.delay),
+                     tuple(CORRECTIONS.values()), notes)

@@ -1,0 +1,471 @@
+"""Problem files: TOML with units, validated once into frozen dataclasses (all SI inside).
+
+This module is the single boundary between user input and numerics. Every
+malformed input is turned into a :class:`~maglev_opt.errors.ProblemError` that
+names the file, the key and the fix; nothing downstream validates again.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import units as U
+from .errors import ProblemError
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """How one problem key is parsed: its dimension (or Python type), default and checks."""
+
+    kind: Any  # a units.Dimension, or one of float, int, str, bool
+    default: Any = REQUIRED
+    positive: bool = False
+    nonnegative: bool = False
+    choices: tuple = ()
+    example: str = ""
+    doc: str = ""
+    minimum: float | None = None
+    maximum: float | None = None
+
+
+def key(kind, default=REQUIRED, **kw) -> Any:
+    """Declare a dataclass field as a problem key (the spec rides in the field metadata)."""
+    spec = KeySpec(kind, default, **kw)
+    return field(default=None if default is REQUIRED else default, metadata={"spec": spec})
+
+
+# --------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class ProblemInfo:
+    name: str = key(str, "", doc="name of the study; results go to results/<name>/ (default: file stem)")
+    title: str = key(str, "", doc="one-line description shown in reports")
+
+
+@dataclass(frozen=True)
+class DisplayUnits:
+    length: str = key(str, "mm", doc="unit for gaps and gap errors in human output")
+    force: str = key(str, "N", doc="unit for forces in human output")
+    ampere_turns: str = key(str, "kA_turn", doc="unit for coil ampere-turns in human output")
+    mass: str = key(str, "kg", doc="unit for masses in human output")
+    gain_length: str = key(str, "m", doc="length unit for stiffness and Kf in human output (the worksheet: ft)")
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    mode: str = key(
+        str, "physics", choices=("physics", "worksheet"),
+        doc="'worksheet' reproduces the worksheet's printed numbers, slips included; "
+        "'physics' corrects slips 1, 2 and 4",
+    )
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    mass: float = key(U.MASS, positive=True, example='"4192.5 slug"', doc="mass carried by the magnet loop")
+    stiffness: float | None = key(
+        U.STIFFNESS, None, positive=True, example='"3372000 lbf/ft"',
+        doc="magnet stiffness Kz = df/dgap; omit to derive it from first principles",
+    )
+    current_gain: float | None = key(
+        U.CURRENT_GAIN, None, positive=True, example='"17984 lbf/kA_turn"',
+        doc="current gain KIc = df/dI; omit to derive it from first principles",
+    )
+    nominal_gap: float | None = key(U.LENGTH, None, positive=True, example='"2 in"', doc="nominal air gap z0")
+    nominal_ampere_turns: float | None = key(
+        U.AMPERE_TURNS, None, positive=True, example='"50 kA_turn"',
+        doc="nominal ampere-turns I0 (first principles; give this or magnet_constant)",
+    )
+    magnet_constant: float | None = key(
+        U.MAGNET_CONSTANT, None, positive=True, example='"3.5e-7 N*m^2/A^2"',
+        doc="K in f = K I^2 / z^2 (first principles; give this or nominal_ampere_turns)",
+    )
+    cant_angle: float = key(
+        U.ANGLE, 0.0, nonnegative=True, maximum=math.radians(89.0), example='"35 deg"',
+        doc="magnet cant from vertical; the magnet carries m g / cos(cant) along its axis",
+    )
+    gravity: float = key(U.ACCELERATION, 9.80665, positive=True, example='"32.2 ft/s^2"', doc="gravitational acceleration")
+
+
+@dataclass(frozen=True)
+class LoopDynamics:
+    coil_time_constant: float = key(
+        U.TIME, 0.0, nonnegative=True, example='"5 ms"', doc="control-coil lag tau = Lc/Rc; 0 = ideal coil"
+    )
+    sensor_bandwidth: float = key(
+        U.ANGULAR_FREQUENCY, 0.0, nonnegative=True, example='"200 Hz"',
+        doc="first-order low-pass on the sensors; 0 = ideal sensors",
+    )
+    delay: float = key(U.TIME, 0.0, nonnegative=True, example='"1 ms"', doc="loop delay (Pade approximation); 0 = none")
+    pade_order: int = key(int, 2, minimum=1, maximum=6, doc="order of the Pade approximation of the delay")
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    damping: float = key(U.DIMENSIONLESS, positive=True, maximum=10.0, example="0.7071", doc="closed-loop damping ratio zeta")
+    bandwidth: float = key(U.ANGULAR_FREQUENCY, positive=True, example='"10 Hz"', doc="closed-loop bandwidth wCL")
+
+
+@dataclass(frozen=True)
+class GustScenario:
+    force: float = key(U.FORCE, 44482.216152605, example='"10000 lbf"', doc="step disturbance force Fd")
+    horizon: float = key(U.TIME, 1.0, positive=True, example='"1 s"', doc="simulated time")
+
+
+@dataclass(frozen=True)
+class DescentScenario:
+    drop: float = key(U.LENGTH, 0.3048, example='"1 ft"', doc="how far the guideway descends")
+    duration: float = key(U.TIME, 10.0, positive=True, example='"10 s"', doc="time over which it descends (a ramp)")
+    horizon: float = key(U.TIME, 10.0, positive=True, example='"10 s"', doc="simulated time")
+
+
+@dataclass(frozen=True)
+class StepScenario:
+    height: float = key(U.LENGTH, 0.00635, example='"0.25 in"', doc="guideway step irregularity height")
+    horizon: float = key(U.TIME, 1.0, positive=True, example='"1 s"', doc="simulated time")
+
+
+@dataclass(frozen=True)
+class Limits:
+    coil_ampere_turns: float = key(
+        U.AMPERE_TURNS, 15000.0, positive=True, example='"15 kA_turn"', doc="control-coil ampere-turn limit"
+    )
+
+
+#: Section path -> dataclass. Order is the order of human-readable output.
+SECTIONS: dict[str, type] = {
+    "problem": ProblemInfo,
+    "display": DisplayUnits,
+    "model": ModelOptions,
+    "plant": PlantSpec,
+    "loop": LoopDynamics,
+    "spec": DesignSpec,
+    "scenarios.gust": GustScenario,
+    "scenarios.descent": DescentScenario,
+    "scenarios.step": StepScenario,
+    "limits": Limits,
+}
+#: Sections that must appear in every problem file (the others have all-default keys).
+REQUIRED_SECTIONS = ("plant", "spec")
+
+
+def _feature_sections() -> dict[str, type]:
+    """Sections owned by feature modules: every module in ``maglev_opt.schema`` exports ``SECTIONS``.
+
+    Each feature (tuning, certificates, vehicle, sweeps) declares its own keys
+    next to its code's concerns, and this one parser validates them all.
+    """
+    import importlib
+    import pkgutil
+
+    from . import schema
+
+    found: dict[str, type] = {}
+    for info in sorted(pkgutil.iter_modules(schema.__path__), key=lambda i: i.name):
+        module = importlib.import_module(f"{schema.__name__}.{info.name}")
+        found.update(getattr(module, "SECTIONS", {}))
+    return found
+
+
+SECTIONS.update(_feature_sections())
+
+
+@dataclass(frozen=True)
+class Scenarios:
+    gust: GustScenario
+    descent: DescentScenario
+    step: StepScenario
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A validated problem: every quantity a plain SI float."""
+
+    source: str
+    info: ProblemInfo
+    display: DisplayUnits
+    model: ModelOptions
+    plant: PlantSpec
+    loop: LoopDynamics
+    spec: DesignSpec
+    scenarios: Scenarios
+    limits: Limits
+    document: dict = field(repr=False, compare=False)  # the TOML tree after --set, for writing back
+    sections: dict = field(default_factory=dict, repr=False)  # every parsed section by path, feature ones included
+
+    def section(self, path: str):
+        """A parsed section by its path, e.g. ``problem.section("tune")``."""
+        return self.sections[path]
+
+    @property
+    def name(self) -> str:
+        return self.info.name
+
+    @property
+    def mode(self) -> str:
+        return self.model.mode
+
+    def replace(self, **sections) -> Problem:
+        return dataclasses.replace(self, **sections)
+
+    def digest(self) -> str:
+        """Hash of the effective problem (file plus overrides), used to guard --resume."""
+        import tomli_w
+
+        return hashlib.sha256(tomli_w.dumps(self.document).encode()).hexdigest()
+
+    def to_toml(self) -> str:
+        import tomli_w
+
+        return tomli_w.dumps(self.document)
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _parse_value(source: str, path: str, raw: Any, spec: KeySpec) -> Any:
+    kind = spec.kind
+    if isinstance(kind, U.Dimension):
+        return _parse_dimensioned(source, path, raw, spec)
+    if kind is bool:
+        if not isinstance(raw, bool):
+            raise ProblemError(source, path, f"expected true or false, got {raw!r}", f"write {path.split('.')[-1]} = true")
+        return raw
+    if kind is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ProblemError(source, path, f"expected a whole number, got {raw!r}", f"write e.g. {path.split('.')[-1]} = {spec.default}")
+        value = raw
+    elif kind is float:
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            raise ProblemError(source, path, f"expected a number, got {raw!r}", "write a plain number")
+        value = float(raw)
+    elif kind is str:
+        if not isinstance(raw, str):
+            raise ProblemError(source, path, f"expected a string, got {raw!r}", 'write it in double quotes')
+        if spec.choices and raw not in spec.choices:
+            raise ProblemError(source, path, f"{raw!r} is not one of {', '.join(map(repr, spec.choices))}", f"use one of {', '.join(spec.choices)}")
+        return raw
+    else:  # pragma: no cover - schema programming error
+        raise TypeError(f"unknown key kind {kind!r}")
+    _check_range(source, path, value, spec, str(raw))
+    return value
+
+
+def _parse_dimensioned(source: str, path: str, raw: Any, spec: KeySpec) -> float:
+    dim: U.Dimension = spec.kind
+    example = spec.example or f'"1 {dim.si_unit}"'
+    if isinstance(raw, bool) or not isinstance(raw, (str, int, float)):
+        raise ProblemError(source, path, f"expected a quantity like {example}, got {raw!r}", f"write {path.split('.')[-1]} = {example}")
+    if not isinstance(raw, str) and dim is not U.DIMENSIONLESS:
+        raise ProblemError(source, path, f"the number {raw!r} has no unit", f"write it with a unit, e.g. {path.split('.')[-1]} = {example}")
+    try:
+        quantity = U.parse_quantity(raw)
+    except ValueError as exc:
+        raise ProblemError(source, path, str(exc), f"write it like {example}") from None
+    if not isinstance(quantity.magnitude, (int, float)) or isinstance(quantity.magnitude, bool):
+        raise ProblemError(source, path, f"{raw!r} is not a single number with a unit", f"write it like {example}")
+    if not dim.check(quantity):
+        raise ProblemError(
+            source, path,
+            f"{raw!r} has dimension {quantity.dimensionality} but {dim.name} is needed",
+            f"give it in a unit of {dim.name}, e.g. {example}",
+        )
+    if dim is U.ANGULAR_FREQUENCY and quantity.units == U.ureg.parse_expression("1/s").units and str(raw).strip():
+        raise ProblemError(source, path, f"{raw!r} is ambiguous (1/s could mean Hz or rad/s)", 'write "10 Hz" or "62.8 rad/s"')
+    value = U.to_si(quantity, dim)
+    _check_range(source, path, value, spec, raw)
+    return value
+
+
+def _check_range(source: str, path: str, value: float, spec: KeySpec, shown: str) -> None:
+    name = path.split(".")[-1]
+    if not math.isfinite(value):
+        raise ProblemError(source, path, f"{shown!r} is not finite", "give a finite value")
+    if spec.positive and value <= 0:
+        raise ProblemError(source, path, f"must be positive, got {shown!r}", f"give a positive value, e.g. {name} = {spec.example or 1}")
+    if spec.nonnegative and value < 0:
+        raise ProblemError(source, path, f"must not be negative, got {shown!r}", f"give zero or a positive value, e.g. {name} = {spec.example or 0}")
+    if spec.minimum is not None and value < spec.minimum:
+        raise ProblemError(source, path, f"must be at least {spec.minimum:g}, got {shown!r}", f"give a value >= {spec.minimum:g}")
+    if spec.maximum is not None and value > spec.maximum:
+        raise ProblemError(source, path, f"must be at most {spec.maximum:g} (in SI), got {shown!r}", f"give a value <= {spec.maximum:g}")
+
+
+def _parse_section(source: str, path: str, cls: type, table: dict) -> Any:
+    if not isinstance(table, dict):
+        raise ProblemError(source, path, "must be a table", f"write it as a [{path}] table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name in table:
+        if name not in fields:
+            hint = difflib.get_close_matches(name, fields, n=1)
+            fix = f"did you mean {path}.{hint[0]}?" if hint else f"remove it; {path} takes {', '.join(fields)}"
+            raise ProblemError(source, f"{path}.{name}", "unknown key", fix)
+    values = {}
+    for name, f in fields.items():
+        spec: KeySpec = f.metadata["spec"]
+        full = f"{path}.{name}"
+        if name in table:
+            values[name] = _parse_value(source, full, table[name], spec)
+        elif spec.default is REQUIRED:
+            raise ProblemError(source, full, "missing key", f"add {name} = {spec.example or '...'} under [{path}]")
+        else:
+            values[name] = spec.default
+    return cls(**values)
+
+
+def _lookup(document: dict, path: str) -> Any:
+    node: Any = document
+    for part in path.split("."):
+        if not isinstance(node, dict):
+            return None
+        node = node.get(part)
+        if node is None:
+            return None
+    return node
+
+
+def _check_unknown_tables(source: str, document: dict) -> None:
+    known_roots = {p.split(".")[0] for p in SECTIONS}
+    nested = {p for p in SECTIONS if "." in p}
+    for name, value in document.items():
+        if name not in known_roots:
+            hint = difflib.get_close_matches(name, sorted(known_roots), n=1)
+            raise ProblemError(source, name, "unknown section", f"did you mean [{hint[0]}]?" if hint else f"remove it; sections are {', '.join(sorted(known_roots))}")
+        if name not in SECTIONS:  # a pure container such as [scenarios]
+            if not isinstance(value, dict):
+                raise ProblemError(source, name, "must be a table", f"write it as [{name}.<name>] tables")
+            children = {p.split(".", 1)[1] for p in nested if p.startswith(name + ".")}
+            for child in value:
+                if child not in children:
+                    hint = difflib.get_close_matches(child, sorted(children), n=1)
+                    raise ProblemError(source, f"{name}.{child}", "unknown section", f"did you mean [{name}.{hint[0]}]?" if hint else f"use one of {', '.join(sorted(children))}")
+
+
+def apply_overrides(source: str, document: dict, overrides: list[str]) -> dict:
+    """Apply ``--set KEY=VALUE`` overrides to the TOML tree (VALUE is a TOML value, or bare text)."""
+    document = copy.deepcopy(document)
+    for item in overrides:
+        if "=" not in item:
+            raise ProblemError(source, item, "--set needs KEY=VALUE", 'write e.g. --set plant.mass="3000 slug"')
+        path, text = (s.strip() for s in item.split("=", 1))
+        parts = path.split(".")
+        if len(parts) < 2 or not all(parts):
+            raise ProblemError(source, path, "--set needs a dotted key such as plant.mass", 'write e.g. --set plant.mass="3000 slug"')
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text  # bare text such as 3000 slug: take it as a string
+        node = document
+        for part in parts[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ProblemError(source, path, f"{part} is a value, not a table", "override the value itself")
+            node = child
+        node[parts[-1]] = value
+    return document
+
+
+def _cross_checks(source: str, model: ModelOptions, plant: PlantSpec) -> None:
+    given = [plant.stiffness is not None, plant.current_gain is not None]
+    if any(given) and not all(given):
+        missing = "plant.current_gain" if plant.stiffness is not None else "plant.stiffness"
+        raise ProblemError(source, missing, "missing key (stiffness and current_gain go together)", f"add {missing} or remove its partner to derive both from first principles")
+    direct = all(given)
+    first_principles = [plant.nominal_ampere_turns is not None, plant.magnet_constant is not None]
+    if direct and any(first_principles):
+        extra = "plant.nominal_ampere_turns" if first_principles[0] else "plant.magnet_constant"
+        raise ProblemError(source, extra, "over-determined plant: stiffness and current_gain are given", f"remove {extra}, or remove stiffness and current_gain to derive them")
+    if not direct:
+        if model.mode == "worksheet":
+            raise ProblemError(source, "plant.stiffness", "worksheet mode needs the worksheet's Kz and KIc", 'add stiffness = "3372000 lbf/ft" and current_gain = "17984 lbf/kA_turn", or set model.mode = "physics"')
+        if plant.nominal_gap is None:
+            raise ProblemError(source, "plant.nominal_gap", "missing key (needed to derive Kz and KIc)", 'add nominal_gap = "2 in" under [plant]')
+        if sum(first_principles) != 1:
+            raise ProblemError(source, "plant.nominal_ampere_turns", "first principles need exactly one of nominal_ampere_turns and magnet_constant", 'give nominal_ampere_turns = "50 kA_turn" or magnet_constant, not both or neither')
+
+
+def parse_document(source: str, document: dict) -> Problem:
+    """Validate a TOML tree (already read, overrides applied) into a :class:`Problem`."""
+    _check_unknown_tables(source, document)
+    for path in REQUIRED_SECTIONS:
+        if _lookup(document, path) is None:
+            cls = SECTIONS[path]
+            first = next(f for f in dataclasses.fields(cls) if f.metadata["spec"].default is REQUIRED)
+            raise ProblemError(source, f"{path}.{first.name}", "missing key (no [" + path + "] table)", f"add a [{path}] table with {first.name} = {first.metadata['spec'].example}")
+    parsed = {path: _parse_section(source, path, cls, _lookup(document, path) or {}) for path, cls in SECTIONS.items()}
+    info: ProblemInfo = parsed["problem"]
+    if not info.name:
+        info = dataclasses.replace(info, name=Path(source).stem)
+    _cross_checks(source, parsed["model"], parsed["plant"])
+    display_dims = {"length": U.LENGTH, "force": U.FORCE, "ampere_turns": U.AMPERE_TURNS, "mass": U.MASS, "gain_length": U.LENGTH}
+    for name, dim in display_dims.items():
+        path = f"display.{name}"
+        unit = _lookup(document, path)
+        if unit is not None:
+            try:
+                ok = dim.check(U.Q_(1, unit))
+            except Exception:
+                ok = False
+            if not ok:
+                raise ProblemError(source, path, f"{unit!r} is not a unit of {dim.name}", f"use e.g. {dim.si_unit}")
+    return Problem(
+        source=source,
+        info=info,
+        display=parsed["display"],
+        model=parsed["model"],
+        plant=parsed["plant"],
+        loop=parsed["loop"],
+        spec=parsed["spec"],
+        scenarios=Scenarios(parsed["scenarios.gust"], parsed["scenarios.descent"], parsed["scenarios.step"]),
+        limits=parsed["limits"],
+        document=document,
+        sections=parsed,
+    )
+
+
+def load_problem(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Problem:
+    """Read, override and validate a problem file.
+
+    Raises
+    ------
+    ProblemError
+        For an unreadable or unparsable file, unknown/missing keys, wrong
+        dimensions or impossible values. The message names file, key and fix.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ProblemError(source, "", "no such problem file", "check the path (problems are in problems/*.toml)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProblemError(source, "", f"cannot read the file ({exc.__class__.__name__})", "give a readable UTF-8 TOML file") from None
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(source, "", f"not valid TOML ({exc})", "fix the TOML syntax there (strings in double quotes, one key = value per line)") from None
+    document = apply_overrides(source, document, list(overrides))
+    return parse_document(source, document)
+
+
+def schema_reference() -> list[dict]:
+    """Every key with its unit and default, for the README and ``maglev-opt keys``."""
+    rows = []
+    for path, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            spec: KeySpec = f.metadata["spec"]
+            kind = spec.kind
+            unit = kind.si_unit if isinstance(kind, U.Dimension) else kind.__name__
+            default = "required" if spec.default is REQUIRED else ("-" if spec.default is None else spec.default)
+            rows.append({"key": f"{path}.{f.name}", "unit": unit, "default": default, "doc": spec.doc})
+    return rows

@@ -1,0 +1,55 @@
+"""Human-readable tables in the problem's display units (machine outputs stay SI)."""
+
+from __future__ import annotations
+
+from ..units import AMPERE_TURNS, CURRENT_GAIN, FORCE, LENGTH, MASS, STIFFNESS, from_si
+
+
+class Display:
+    """Converts SI numbers to the problem's display units, with the unit in the label."""
+
+    def __init__(self, display):
+        self.units = display
+
+    def length(self, v: float) -> str:
+        return f"{from_si(v, LENGTH, self.units.length):.6g} {self.units.length}"
+
+    def force(self, v: float) -> str:
+        return f"{from_si(v, FORCE, self.units.force):.6g} {self.units.force}"
+
+    def ampere_turns(self, v: float) -> str:
+        return f"{from_si(v, AMPERE_TURNS, self.units.ampere_turns):.6g} {self.units.ampere_turns}"
+
+    def stiffness(self, v: float) -> str:
+        unit = f"{self.units.force}/{self.units.gain_length}"
+        return f"{from_si(v, STIFFNESS, unit):.7g} {unit}"
+
+    def current_gain(self, v: float) -> str:
+        unit = f"{self.units.force}/{self.units.ampere_turns}"
+        return f"{from_si(v, CURRENT_GAIN, unit):.7g} {unit}"
+
+    def mass(self, v: float) -> str:
+        return f"{from_si(v, MASS, self.units.mass):.6g} {self.units.mass}"
+
+    def kf(self, v: float) -> str:
+        """Kf [A/m] as ampere-turn unit per length unit (e.g. kA_turn/ft for the worksheet's 2463.2)."""
+        per = from_si(1.0, LENGTH, self.units.gain_length)  # length units per metre
+        return f"{from_si(v, AMPERE_TURNS, self.units.ampere_turns) / per:.6g} {self.units.ampere_turns}/{self.units.gain_length}"
+
+
+def table(rows: list[tuple[str, str]], title: str = "") -> str:
+    width = max((len(k) for k, _ in rows), default=0)
+    lines = [title, "-" * len(title)] if title else []
+    lines += [f"  {k:<{width}}  {v}" for k, v in rows]
+    return "\n".join(lines)
+
+
+def scenario_rows(metrics: dict, show: Display) -> list[tuple[str, str]]:
+    rows = []
+    for name, m in metrics.items():
+        text = (f"peak gap error {show.length(m['peak_gap_error'])} at {m['peak_gap_error_time']:.4g} s; "
+                f"peak coil {show.ampere_turns(m['peak_coil_current'])} at {m['peak_coil_current_time']:.4g} s")
+        if "gap_error_at_end_of_descent" in m:
+            text += f"; gap error at end of descent {show.length(abs(m['gap_error_at_end_of_descent']))}"
+        rows.append((name, text))
+    return rows

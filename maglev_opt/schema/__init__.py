@@ -1,0 +1,1 @@
+"""Problem-file sections owned by feature modules; each module here exports ``SECTIONS = {path: dataclass}``."""

@@ -1,0 +1,33 @@
+"""Shared problem factories and the worksheet's reference numbers (worksheet.md sections 1-3)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from maglev_opt.problem import load_problem
+
+ROOT = Path(__file__).resolve().parent.parent
+WORKSHEET = ROOT / "problems" / "worksheet.toml"
+
+FT = 0.3048
+INCH = 0.0254
+LBF = 4.4482216152605
+SLUG = 14.593902937206364
+KA_TURN = 1000.0
+
+# Section 2.5 in SI.
+MASS = 4192.5 * SLUG
+KZ = 3372000 * LBF / FT
+KIC = 17984 * LBF / KA_TURN
+# The worksheet's rounded gains in its own units (Kf in kA-turn/ft) and in SI.
+ROUNDED = {"Ka": 0.00015866, "Kv": 0.0252, "Ki": 28.3599, "Kf": 2463.2}
+ROUNDED_SI = [ROUNDED["Ka"], ROUNDED["Kv"], ROUNDED["Ki"], ROUNDED["Kf"] * KA_TURN / FT]
+
+
+def worksheet(*overrides: str):
+    """The worksheet problem in its default (physics) mode, with optional --set overrides."""
+    return load_problem(WORKSHEET, list(overrides))
+
+
+def worksheet_faithful(*overrides: str):
+    return load_problem(WORKSHEET, ['model.mode="worksheet"', *overrides])
