@@ -9,10 +9,27 @@ import sys
 from pathlib import Path
 
 from ..errors import DesignFailure, MaglevError
-from . import analytic as analytic_cmd
-from . import keys as keys_cmd
 
-COMMANDS = [analytic_cmd, keys_cmd]
+#: Sub-commands in the order ``--help`` lists them; each module has add_parser(sub, add_problem_arguments).
+COMMAND_ORDER = ("run", "analytic", "tune", "certify", "vehicle", "sweep", "keys")
+
+
+def _command_modules() -> list:
+    """Every module of this package with ``add_parser``: a job adds its command by adding its file."""
+    import importlib
+    import pkgutil
+
+    from .. import cli
+
+    modules = []
+    for info in pkgutil.iter_modules(cli.__path__):
+        if info.name == "main":
+            continue
+        module = importlib.import_module(f"{cli.__name__}.{info.name}")
+        if hasattr(module, "add_parser"):
+            modules.append(module)
+    rank = {name: i for i, name in enumerate(COMMAND_ORDER)}
+    return sorted(modules, key=lambda m: rank.get(m.__name__.rsplit(".", 1)[1], len(rank)))
 
 
 def add_problem_arguments(parser: argparse.ArgumentParser, *, default_problem: str | None = None) -> None:
@@ -54,7 +71,7 @@ def write_summary(out_dir: Path, result: dict, problem=None) -> Path:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="maglev-opt", description="Levitation-control design for an EMS maglev train.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in COMMANDS:
+    for module in _command_modules():
         module.add_parser(sub, add_problem_arguments)
     return parser
 
