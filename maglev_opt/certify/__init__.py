@@ -1,0 +1,51 @@
+"""Stability and H-infinity certificates from LMIs, verified in exact rational arithmetic."""
+
+from .exact import (
+    ExactCheck,
+    PDResult,
+    bounded_real_matrix,
+    is_positive_definite_exact,
+    to_rational_matrix,
+    verify_bounded_real_exact,
+    verify_common_lyapunov_exact,
+    verify_lyapunov_exact,
+)
+from .hinf import HinfNormResult, hinf_norm, hinf_norm_grid, hinf_norm_result, sigma_max_at
+from .lmi import (
+    BoxCertificate,
+    CertificateStatus,
+    DecayCertificate,
+    HinfCertificate,
+    RobustCertificate,
+    SolverInfo,
+    certify_decay_rate,
+    certify_hinf_bound,
+    certify_robust_decay,
+    largest_certifiable_box,
+)
+
+__all__ = [
+    "BoxCertificate",
+    "CertificateStatus",
+    "DecayCertificate",
+    "ExactCheck",
+    "HinfCertificate",
+    "HinfNormResult",
+    "PDResult",
+    "RobustCertificate",
+    "SolverInfo",
+    "bounded_real_matrix",
+    "certify_decay_rate",
+    "certify_hinf_bound",
+    "certify_robust_decay",
+    "hinf_norm",
+    "hinf_norm_grid",
+    "hinf_norm_result",
+    "is_positive_definite_exact",
+    "largest_certifiable_box",
+    "sigma_max_at",
+    "to_rational_matrix",
+    "verify_bounded_real_exact",
+    "verify_common_lyapunov_exact",
+    "verify_lyapunov_exact",
+]
