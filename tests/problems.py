@@ -31,3 +31,10 @@ def worksheet(*overrides: str):
 
 def worksheet_faithful(*overrides: str):
     return load_problem(WORKSHEET, ['model.mode="worksheet"', *overrides])
+
+IDEAL_LOOP = ('loop.coil_time_constant="0 s"', 'loop.delay="0 s"', 'loop.sensor_bandwidth="0 Hz"')
+
+
+def worksheet_ideal(*overrides: str):
+    """The worksheet in physics mode with the ideal loop of sections 1-3 (no coil lag, sensor filter or delay)."""
+    return load_problem(WORKSHEET, [*IDEAL_LOOP, *overrides])

@@ -7,7 +7,9 @@ import sys
 import pytest
 
 from maglev_opt.cli.main import main
-from problems import FT, INCH, KA_TURN, WORKSHEET
+from problems import FT, IDEAL_LOOP, INCH, KA_TURN, WORKSHEET
+
+IDEAL = [a for o in IDEAL_LOOP for a in ('--set', o)]
 
 
 def run_json(capsys, *args):
@@ -17,7 +19,7 @@ def run_json(capsys, *args):
 
 
 def test_json_keys_and_si(capsys):
-    code, r = run_json(capsys)
+    code, r = run_json(capsys, *IDEAL)
     assert code == 0
     for k in ("status", "mode", "units", "gains", "closed_loop_poles", "scenarios", "corrections"):
         assert k in r
@@ -37,7 +39,7 @@ def test_worksheet_mode_lists_no_corrections(capsys):
 
 
 def test_out_writes_summary_and_figures(tmp_path, capsys):
-    assert main(["analytic", str(WORKSHEET), "--out", str(tmp_path)]) == 0
+    assert main(["analytic", str(WORKSHEET), "--out", str(tmp_path), *IDEAL]) == 0
     text = capsys.readouterr().out
     assert "2463.18 kA_turn/ft" in text and "0.00142013 in" in text  # display units
     names = {p.name for p in tmp_path.iterdir()}

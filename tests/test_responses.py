@@ -7,11 +7,11 @@ from maglev_opt.analysis.responses import Scenario, simulate, worksheet_scenario
 from maglev_opt.jobs.analytic import analytic_study
 from maglev_opt.model.closed_loop import LoopStructure, closed_loop_function, evaluate
 from maglev_opt.model.discretize import balancing_scaling, expm_taylor, simulate_grid, squarings_for
-from problems import INCH, KA_TURN, KIC, KZ, MASS, ROUNDED_SI, worksheet, worksheet_faithful
+from problems import INCH, KA_TURN, KIC, KZ, MASS, ROUNDED_SI, worksheet_faithful, worksheet_ideal
 
 
 def test_gust_peak_physics_mode():
-    s = analytic_study(worksheet())
+    s = analytic_study(worksheet_ideal())
     gust = s.evaluation.metrics["gust"]
     assert gust["peak_gap_error"] / INCH == pytest.approx(0.00142, abs=5e-6)
     assert gust["peak_gap_error_time"] == pytest.approx(0.04, abs=0.005)
@@ -31,10 +31,10 @@ def test_descent_worksheet_mode():
 
 
 def test_descent_physics_mode():
-    d = analytic_study(worksheet()).evaluation.metrics["descent"]
+    d = analytic_study(worksheet_ideal()).evaluation.metrics["descent"]
     assert abs(d["gap_error_at_end_of_descent"]) / INCH == pytest.approx(0.0302, abs=5e-5)
     # With stiffness on the gap the steady ramp error is exactly Kv * slope (the filtered error e -> 0).
-    s = analytic_study(worksheet())
+    s = analytic_study(worksheet_ideal())
     assert abs(d["gap_error_at_end_of_descent"]) == pytest.approx(s.design.gains.Kv * 0.3048 / 10.0, rel=1e-6)
 
 
@@ -69,7 +69,7 @@ def test_peak_refined_between_samples():
 
 
 def test_combined_scenario_is_the_sum():
-    p = worksheet()
+    p = worksheet_ideal()
     sc = worksheet_scenarios(p)
     system = evaluate(LoopStructure.physics(), ROUNDED_SI, [MASS, KZ, KIC])
     t = 0.7
@@ -89,7 +89,7 @@ def test_casadi_transcription_matches_exact_path():
     gains = ca.SX.sym("gains", 4)
     A, B, C, D = closed_loop_function(structure)(gains, [MASS, KZ, KIC], loop)
     dt, n = 1e-3, 400
-    sc = worksheet_scenarios(worksheet())["combined"]
+    sc = worksheet_scenarios(worksheet_ideal())["combined"]
     u = np.array([sc.input_at(k * dt) for k in range(n + 1)])
     system = evaluate(structure, ROUNDED_SI, [MASS, KZ, KIC], loop)
     scaling = balancing_scaling(system.A)

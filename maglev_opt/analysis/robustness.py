@@ -1,0 +1,104 @@
+"""Exact robustness figures of a loop gain L(s): Ms, gain margins (both sides), phase and delay margins.
+
+The loop is broken at the magnet's ampere-turns (closed_loop.loop_gain_function).
+Ms is the H-infinity norm of S = 1/(1+L) by Hamiltonian bisection; the margins
+come from a dense log grid with every crossing refined by root finding, so the
+NLP's sampled frequency rows are checked by something that does not share
+their discretization.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import scipy.optimize
+
+from ..model.closed_loop import StateSpace
+
+
+def sensitivity(loop: StateSpace) -> StateSpace:
+    """State-space of S = (1 + L)^-1 from a SISO loop gain L (unit negative feedback)."""
+    d = 1.0 + loop.D[0, 0]
+    A = loop.A - loop.B @ loop.C / d
+    return StateSpace(A, loop.B / d, -loop.C / d, np.array([[1.0 / d]]), loop.state_names, ("r",), ("e",))
+
+
+def loop_response(loop: StateSpace, omega: np.ndarray) -> np.ndarray:
+    """L(jw) on a grid, by one complex solve per frequency."""
+    n = loop.A.shape[0]
+    I = np.eye(n)
+    return np.array([(loop.C @ np.linalg.solve(1j * w * I - loop.A, loop.B))[0, 0] + loop.D[0, 0] for w in omega])
+
+
+@dataclass(frozen=True)
+class Robustness:
+    Ms: float
+    Ms_frequency: float
+    gain_margin_lower: float  # the loop still stable with L scaled down to this factor (< 1); 0 if none
+    gain_margin_upper: float  # ... scaled up to this factor (> 1); inf if none
+    phase_margin: float  # rad, smallest over all gain crossovers
+    crossover_frequency: float  # rad/s, of the phase margin
+    delay_margin: float  # s, smallest extra delay that destabilizes
+    gain_crossovers: tuple
+    phase_crossovers: tuple
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["phase_margin_deg"] = math.degrees(self.phase_margin)
+        d["gain_crossovers"] = list(self.gain_crossovers)
+        d["phase_crossovers"] = list(self.phase_crossovers)
+        return d
+
+
+ROBUSTNESS_UNITS = {"Ms": "1", "Ms_frequency": "rad/s", "gain_margin_lower": "1", "gain_margin_upper": "1",
+                    "phase_margin": "rad", "phase_margin_deg": "deg", "crossover_frequency": "rad/s",
+                    "delay_margin": "s", "gain_crossovers": "rad/s", "phase_crossovers": "rad/s"}
+
+
+def _refine_roots(f, omega: np.ndarray, values: np.ndarray) -> list[float]:
+    roots = []
+    for k in np.nonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0)[0]:
+        roots.append(scipy.optimize.brentq(f, omega[k], omega[k + 1], xtol=1e-12 * omega[k], rtol=1e-14))
+    return roots
+
+
+def robustness(loop: StateSpace, w_min: float = 1e-2, w_max: float = 1e6, points: int = 2500) -> Robustness:
+    """Exact margins of a loop gain whose closed loop is stable (Nyquist: the caller checks stability)."""
+    from ..certify.hinf import hinf_norm_result
+
+    S = sensitivity(loop)
+    hinf = hinf_norm_result(S.A, S.B, S.C, S.D)
+    omega = np.logspace(math.log10(w_min), math.log10(w_max), points)
+    L = loop_response(loop, omega)
+
+    def one(w: float) -> complex:
+        return loop_response(loop, np.array([w]))[0]
+
+    crossings = _refine_roots(lambda w: abs(one(w)) - 1.0, omega, np.abs(L) - 1.0)
+    phase_margin, w_pm, delay_margin = math.inf, math.nan, math.inf
+    for w in crossings:
+        # Phase margin at this crossing: angle from -1 to L(jw), in [0, pi].
+        pm = math.pi - abs(np.angle(one(w)))
+        if pm < phase_margin:
+            phase_margin, w_pm = pm, w
+        # Extra delay tau rotates L by -w tau; the smallest positive rotation that reaches -1.
+        rotation = (np.angle(one(w)) + math.pi) % (2 * math.pi)
+        delay_margin = min(delay_margin, rotation / w)
+    # Phase crossovers: Im L = 0 with Re L < 0, where a gain change of 1/|L| reaches -1.
+    phase_x = [w for w in _refine_roots(lambda w: one(w).imag, omega, L.imag) if one(w).real < 0]
+    factors = sorted(1.0 / abs(one(w).real) for w in phase_x)
+    upper = min((k for k in factors if k > 1.0), default=math.inf)
+    lower = max((k for k in factors if k < 1.0), default=0.0)
+    # A feedthrough: L(j inf) = D; a negative D sits on the negative axis, reached at gain -1/D.
+    d = loop.D[0, 0]
+    if d < 0:
+        k = -1.0 / d
+        if k > 1:
+            upper = min(upper, k)
+        elif k < 1:
+            lower = max(lower, k)
+    return Robustness(float(hinf.norm), float(hinf.peak_frequency),
+                      float(lower), float(upper), float(phase_margin), float(w_pm), float(delay_margin),
+                      tuple(float(w) for w in crossings), tuple(float(w) for w in phase_x))

@@ -1,0 +1,55 @@
+"""``maglev-opt sweep``: design, tune, certify and evaluate every point of the problem's [sweep] grid."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..errors import UsageError
+
+
+def add_parser(sub, add_problem_arguments) -> None:
+    p = sub.add_parser("sweep", help="sweep plant keys (mass, gap, ...) into results/<name>/sweep.sqlite, CSV and heatmaps")
+    add_problem_arguments(p)
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes (local) or LocalCluster workers (dask); default 1")
+    p.add_argument("--executor", choices=("local", "dask"), default="local", help="local process pool or a Dask distributed cluster")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler, e.g. tcp://HOST:PORT (default: a LocalCluster)")
+    p.add_argument("--resume", action="store_true", help="skip points already in the result file (refused if the problem changed)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from ..problem import load_problem
+    from ..sweep import run_sweep
+    from .main import _finite
+
+    if args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.scheduler and args.executor != "dask":
+        raise UsageError("--scheduler needs --executor dask")
+    problem = load_problem(args.problem, args.overrides)
+    out = args.out if args.out is not None else Path("results") / problem.name
+    bar = None
+    if sys.stderr.isatty() and not args.json:
+        from tqdm import tqdm
+
+        tqdm.monitor_interval = 0  # no monitor thread: the local pool forks
+        from ..sweep import sweep_grid
+
+        bar = tqdm(total=sweep_grid(problem).size, unit="pt", file=sys.stderr, desc=problem.name)
+    try:
+        result = run_sweep(problem, out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                           resume=args.resume, progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    summary = result.to_dict()
+    (out / "summary.json").write_text(json.dumps(_finite(summary), indent=2) + "\n")
+    if args.json:
+        print(json.dumps(_finite(summary)))  # one line, as the issue asks of --json
+    else:
+        counts = ", ".join(f"{v} {k}" for k, v in summary["status_counts"].items())
+        print(f"maglev-opt sweep: {problem.name}: {sum(summary['status_counts'].values())}/{result.grid.size} points ({counts}); "
+              f"{result.computed} computed, {result.skipped} resumed in {result.seconds:.1f} s -> {result.database}")
+    return 0

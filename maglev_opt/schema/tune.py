@@ -1,0 +1,55 @@
+"""Problem-file sections of the tuner: [tune], [constraints] and [uncertainty]."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .. import units as U
+from ..problem import key
+
+OBJECTIVES = ("peak_gap_gust", "ise_gust", "peak_coil_combined", "max_decay_rate")
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    closed_form: bool = key(bool, False, doc="impose the worksheet's spec (cancellation, damping, bandwidth): the optimum is then the closed form")
+    objective: str = key(str, "peak_gap_gust", choices=OBJECTIVES, doc="what the tuner minimizes (max_decay_rate maximizes)")
+    parametrization: str = key(str, "double_zero", choices=("double_zero", "independent"),
+                               doc="double_zero: Ka = 1/wz^2, Kv = 2/wz (the worksheet's structure); independent: Ka and Kv free")
+    starts: int = key(int, 1, minimum=1, maximum=20, doc="number of starts (the closed form first, then perturbed copies)")
+    max_iterations: int = key(int, 300, minimum=1, maximum=100000, doc="IPOPT iteration limit per solve")
+    time_step: float = key(U.TIME, 1e-3, positive=True, example='"1 ms"', doc="step of the NLP's exact FOH time grid")
+    window: float = key(U.TIME, 0.3, positive=True, example='"0.3 s"', doc="time window the NLP constrains; the check after the solve covers each full horizon")
+    peak_stride: int = key(int, 5, minimum=1, maximum=100, doc="constrain every n-th sample; violated samples are added back and the NLP re-solved")
+    frequencies: int = key(int, 160, minimum=20, maximum=2000, doc="points of the NLP's log frequency grid for Ms and margins")
+    hessian: str = key(str, "exact", choices=("exact", "limited-memory"), doc="IPOPT Hessian: exact (SX AD) or limited-memory quasi-Newton")
+    verify_tolerance: float = key(float, 0.01, positive=True, maximum=0.5, doc="relative violation the independent check tolerates before a design is not reported optimal")
+
+
+@dataclass(frozen=True)
+class Constraints:
+    gust_gap: float = key(U.LENGTH, 0.0, nonnegative=True, example='"0.004 in"', doc="peak gap error bound under the gust (0 = none)")
+    descent_gap: float = key(U.LENGTH, 0.0, nonnegative=True, example='"0.05 in"', doc="peak gap error bound on the descent (0 = none)")
+    step_gap: float = key(U.LENGTH, 0.0, nonnegative=True, example='"0.3 in"', doc="peak gap error bound for the step irregularity (0 = none)")
+    combined_gap: float = key(U.LENGTH, 0.0, nonnegative=True, example='"0.3 in"', doc="peak gap error bound for all scenarios at once (0 = none)")
+    coil_limit_scenarios: str = key(str, "all", choices=("all", "none"), doc="apply limits.coil_ampere_turns to every scenario, or to none")
+    max_sensitivity: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, example="2.0", doc="Ms bound (0 = none)")
+    phase_margin: float = key(U.ANGLE, 0.0, nonnegative=True, maximum=math.radians(90), example='"35 deg"', doc="phase margin bound (0 = none)")
+    delay_margin: float = key(U.TIME, 0.0, nonnegative=True, example='"1 ms"', doc="delay margin beyond the modelled delay (0 = none)")
+    gain_margin_upper: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, example="2.0", doc="upper gain margin bound, a factor > 1 (0 = none)")
+    gain_margin_lower: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, maximum=1.0, example="0.5", doc="lower gain margin bound, a factor < 1 the loop gain may drop to (0 = none)")
+    damping_min: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, maximum=1.0, example="0.3", doc="smallest closed-loop damping ratio (0 = none; checked after the solve)")
+    decay_rate_min: float = key(U.ANGULAR_FREQUENCY, 0.0, nonnegative=True, example='"5 rad/s"', doc="smallest closed-loop decay rate -max Re(lambda)")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    mass_min: float = key(U.DIMENSIONLESS, 1.0, positive=True, example="0.8", doc="lightest model as a factor of plant.mass")
+    mass_max: float = key(U.DIMENSIONLESS, 1.0, positive=True, example="1.1", doc="heaviest model as a factor of plant.mass")
+    stiffness: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, maximum=0.9, example="0.1", doc="relative +- tolerance on Kz")
+    current_gain: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, maximum=0.9, example="0.1", doc="relative +- tolerance on KIc")
+    coil_time_constant: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, maximum=0.9, example="0.2", doc="relative +- tolerance on the coil lag (certificates)")
+
+
+SECTIONS = {"tune": TuneSpec, "constraints": Constraints, "uncertainty": Uncertainty}

@@ -1,0 +1,14 @@
+"""Sweeps over plant keys (mass, gap, ...): one evaluator per worker, warm starts along the grid, results in SQLite."""
+
+from ._evaluate import DESIGN_COLUMNS, NONDETERMINISTIC, PointEvaluator, design_figures
+from ._executors import single_threaded_blas
+from ._grid import Axis, GridPoint, SweepGrid, sweep_grid
+from ._metrics import ScenarioPeaks, dominant_mode, loop_figures
+from ._run import SweepResult, run_sweep
+from ._store import export_csv, read_table, read_units
+
+__all__ = [
+    "Axis", "DESIGN_COLUMNS", "GridPoint", "NONDETERMINISTIC", "PointEvaluator", "ScenarioPeaks", "SweepGrid", "SweepResult",
+    "design_figures", "dominant_mode", "export_csv", "loop_figures", "read_table", "read_units", "run_sweep",
+    "single_threaded_blas", "sweep_grid",
+]

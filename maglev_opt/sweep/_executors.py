@@ -1,0 +1,82 @@
+"""Where work units run: in this process, on a local process pool, or on a Dask distributed cluster."""
+
+from __future__ import annotations
+
+import ctypes
+import multiprocessing
+import os
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from ..errors import UsageError
+from ._evaluate import run_chunk
+
+_BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_", "openblas_set_num_threads")
+
+
+def single_threaded_blas() -> None:
+    """Limit every loaded OpenBLAS to one thread.
+
+    The matrices here are 3-13 states; measured on the 2-core machine with other
+    work running, OpenBLAS's threads spinning on them made scipy's expm 10x
+    slower (13 ms instead of 1 ms). Workers are already one per core.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # for processes started from here
+    try:
+        with open("/proc/self/maps") as maps:
+            libs = {line.split()[-1] for line in maps if "openblas" in line.lower() and line.rstrip().endswith(".so")}
+    except OSError:
+        return
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            if hasattr(lib, name):
+                getattr(lib, name)(1)
+                break
+
+
+def run_units(units: list[tuple], *, executor: str, workers: int, scheduler: str | None) -> Iterator[list[dict]]:
+    """Yield each unit's rows as it completes. A unit is ``run_chunk``'s argument tuple."""
+    if executor == "dask":
+        yield from _dask(units, workers, scheduler)
+    elif workers <= 1:
+        for unit in units:
+            yield run_chunk(*unit)
+    else:
+        # fork: workers start in milliseconds with everything imported; nothing here holds
+        # threads that a fork could copy in a locked state (tqdm's monitor thread is off).
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method)) as pool:
+            futures = [pool.submit(run_chunk, *unit) for unit in units]
+            for future in as_completed(futures):
+                yield future.result()
+
+
+def _dask(units: list[tuple], workers: int, scheduler: str | None) -> Iterator[list[dict]]:
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError as exc:
+        raise UsageError(f"--executor dask needs dask[distributed] ({exc}); install it or use --executor local") from None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise UsageError(f"cannot reach the Dask scheduler at {scheduler} ({exc.__class__.__name__}); check --scheduler tcp://HOST:PORT") from None
+        cluster = None
+    else:
+        from distributed import LocalCluster
+
+        cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1, host="127.0.0.1", dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(run_chunk, *unit, pure=False) for unit in units]
+        for future in dask_completed(futures):
+            yield future.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

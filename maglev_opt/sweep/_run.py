@@ -1,0 +1,116 @@
+"""The sweep job: grid -> work units -> executor -> SQLite, then CSV and heatmaps."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import ProblemError
+from ..problem import Problem
+from ._executors import run_units, single_threaded_blas
+from ._grid import SweepGrid, sweep_grid
+from ._store import SweepStore, export_csv
+
+
+@dataclass
+class SweepResult:
+    """What a finished (or resumed) sweep produced; every figure SI."""
+
+    problem: Problem
+    grid: SweepGrid
+    out: Path
+    database: Path
+    computed: int  # points evaluated by this run
+    skipped: int  # points already stored (resume)
+    status_counts: dict
+    seconds: float
+    files: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        from ._store import read_units
+
+        return {
+            "status": "complete" if sum(self.status_counts.values()) == self.grid.size else "incomplete",
+            "problem": self.problem.name,
+            "source": self.problem.source,
+            "digest": self.problem.digest(),
+            "grid": self.grid.to_dict(),
+            "points": self.grid.size,
+            "computed": self.computed,
+            "skipped": self.skipped,
+            "status_counts": self.status_counts,
+            "seconds": self.seconds,
+            "database": str(self.database),
+            "files": self.files,
+            "units": read_units(self.database),
+        }
+
+
+def run_sweep(problem: Problem, out: Path, *, executor: str = "local", workers: int = 1, scheduler: str | None = None,
+              resume: bool = False, progress=None, plots: bool = True) -> SweepResult:
+    """Run (or resume) the problem's sweep into ``out``/sweep.sqlite.
+
+    Parameters
+    ----------
+    problem
+        A problem with a ``[sweep]`` table (physics mode, plant from first principles).
+    out
+        Result directory; gets sweep.sqlite, sweep.csv, problem.toml and the heatmaps.
+    executor, workers, scheduler
+        ``local`` (``workers`` processes; 1 = this process) or ``dask`` (the
+        cluster at ``scheduler``, or a LocalCluster of ``workers`` when None).
+    resume
+        Skip stored points. Without it an existing result file is refused.
+    progress
+        Called with the number of points just stored (e.g. a tqdm bar's ``update``).
+
+    Raises
+    ------
+    ProblemError
+        For a bad ``[sweep]`` table, an existing result without ``resume``, or
+        a resume whose problem (file plus overrides) differs from the stored one.
+    """
+    t0 = time.perf_counter()
+    grid = sweep_grid(problem)
+    spec = problem.section("sweep")
+    db = out / "sweep.sqlite"
+    digest = problem.digest()
+    if db.exists() and not resume:
+        raise ProblemError(problem.source, "", f"{db} already holds a sweep", "pass --resume to continue it, or choose another --out")
+    store = SweepStore(db, grid)
+    try:
+        stored = store.meta()
+        if stored and stored.get("digest") != digest:
+            raise ProblemError(problem.source, "", f"the problem changed since the sweep in {out} began "
+                               f"(digest {digest[:12]} != stored {stored.get('digest', '?')[:12]})",
+                               "restore the problem and overrides, or run into a new --out without --resume")
+        if not stored:
+            store.initialise({"digest": digest, "problem": problem.name, "source": problem.source,
+                              "problem_toml": problem.to_toml(), "grid": json.dumps(grid.to_dict())})
+        (out / "problem.toml").write_text(problem.to_toml())
+        done = store.done()
+        units = []
+        for chunk in grid.chunks(spec.chunk_points):
+            skip = [p.index for p in chunk if p.index in done]
+            if len(skip) < len(chunk):
+                units.append((problem.source, problem.document, digest, [p.indices for p in chunk], skip))
+        computed = 0
+        if units:
+            single_threaded_blas()
+            for rows in run_units(units, executor=executor, workers=workers, scheduler=scheduler):
+                for row in rows:
+                    store.add(row)
+                computed += len(rows)
+                if progress is not None:
+                    progress(len(rows))
+        counts = store.status_counts()
+    finally:
+        store.close()
+    files = [export_csv(db, out / "sweep.csv").name]
+    if plots:
+        from ._plots import heatmaps
+
+        files += heatmaps(db, grid, problem, out)
+    return SweepResult(problem, grid, out, db, computed, len(done), counts, time.perf_counter() - t0, files)

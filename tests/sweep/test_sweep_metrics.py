@@ -1,0 +1,64 @@
+"""Each per-point figure against an independent computation: the analytic job, the H-inf norm, eigenvalues, the spec."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers_sweep import problem
+
+from maglev_opt.analysis.responses import worksheet_scenarios
+from maglev_opt.certify import hinf_norm
+from maglev_opt.jobs.analytic import analytic_study
+from maglev_opt.sweep import ScenarioPeaks, dominant_mode, loop_figures
+
+DYNAMICS = ('loop.coil_time_constant="2 ms"', 'loop.delay="0.5 ms"', 'loop.sensor_bandwidth="300 Hz"')
+
+
+@pytest.fixture(scope="module", params=["ideal", "dynamics"])
+def study(request):
+    return analytic_study(problem(*(DYNAMICS if request.param == "dynamics" else ())))
+
+
+def test_scenario_peaks_equal_the_analytic_jobs_exact_responses(study):
+    peaks = ScenarioPeaks(study.evaluation.system)
+    for name, scenario in worksheet_scenarios(study.problem).items():
+        got = peaks.peaks(scenario)
+        ref = study.evaluation.metrics[name]
+        # the analytic job refines by a bounded scalar search, this path by Newton: both exact to ~1e-9
+        assert got["peak_gap_error"] == pytest.approx(ref["peak_gap_error"], rel=1e-7), name
+        assert got["peak_coil_current"] == pytest.approx(ref["peak_coil_current"], rel=1e-7), name
+
+
+def test_ms_equals_the_hinf_norm_of_the_sensitivity(study):
+    L = study.model.loop_gain(study.design.gains.vector)
+    k = 1.0 / (1.0 + L.D[0, 0])
+    Ms = hinf_norm(L.A - k * L.B @ L.C, k * L.B, -k * L.C, np.array([[k]]))
+    assert loop_figures(L)["Ms"] == pytest.approx(Ms, rel=1e-8)
+
+
+def _abscissa_with_gain(L, k):
+    return np.max(np.linalg.eigvals(L.A - k * L.B @ L.C / (1.0 + k * L.D[0, 0])).real)
+
+
+def test_gain_margins_are_where_closed_loop_poles_cross_the_axis(study):
+    L = study.model.loop_gain(study.design.gains.vector)
+    # k = 1 must be the problem's own closed loop (sign convention of L)
+    assert _abscissa_with_gain(L, 1.0) == pytest.approx(study.evaluation.system.spectral_abscissa, rel=1e-9)
+    f = loop_figures(L)
+    lo, hi = f["gain_margin_lower"], f["gain_margin_upper"]
+    assert 0 < lo < 1
+    assert _abscissa_with_gain(L, lo * 0.999) > 0 > _abscissa_with_gain(L, lo * 1.001)
+    if study.model.loop_parameters == (0.0, 0.0, 0.0):
+        assert hi is None and f["phase_margin"] is None  # biproper ideal loop (worksheet.md section 6)
+        assert _abscissa_with_gain(L, 1e4) < 0
+    else:
+        assert _abscissa_with_gain(L, hi * 0.999) < 0 < _abscissa_with_gain(L, hi * 1.001)
+        # a pure phase lag of pm at the crossover destabilises: |L| = 1 there, so 1 + L e^{-j pm} = 0
+        assert 0 < f["phase_margin"] < np.pi and 0 < f["delay_margin"] < 0.1
+
+
+def test_closed_form_achieves_the_specified_bandwidth_and_damping():
+    s = analytic_study(problem())
+    mode = dominant_mode(s.evaluation.system)
+    assert mode["bandwidth"] == pytest.approx(s.problem.spec.bandwidth, rel=1e-10)
+    assert mode["damping"] == pytest.approx(s.problem.spec.damping, rel=1e-10)

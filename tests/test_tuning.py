@@ -1,0 +1,89 @@
+"""The tuner: closed-form agreement (worksheet and random plants), failures as data, a real tuning solve."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from maglev_opt.cli.main import main
+from maglev_opt.design.analytic import closed_form_design
+from maglev_opt.design.tuning import Tuner, TuneStatus
+from maglev_opt.model.magnet import OperatingPoint
+from maglev_opt.problem import load_problem
+from problems import ROOT
+
+CLOSED_FORM = ROOT / "problems" / "closed_form.toml"
+
+
+def _rel(a, b):
+    return abs(a / b - 1)
+
+
+def test_closed_form_mode_equals_closed_form_worksheet():
+    p = load_problem(CLOSED_FORM)
+    r = Tuner(p).solve()
+    assert r.status is TuneStatus.OPTIMAL
+    d = closed_form_design(p.plant.mass, p.plant.stiffness, p.plant.current_gain, p.spec.damping, p.spec.bandwidth)
+    for k in ("Ka", "Kv", "Ki", "Kf"):
+        assert _rel(getattr(r.gains, k), getattr(d.gains, k)) <= 1e-8, k
+    assert r.solver["iterations"] > 0  # it started away from the answer
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_closed_form_mode_random_plants(seed):
+    rng = np.random.default_rng(seed)
+    damping = rng.uniform(0.4, 1.0)
+    hz = rng.uniform(3, 20)
+    p = load_problem(CLOSED_FORM, [f"spec.damping={damping}", f'spec.bandwidth="{hz} Hz"'])
+    tuner = Tuner(p)
+    m = rng.uniform(1e3, 1e5)
+    wol = rng.uniform(10, 40)
+    plant = OperatingPoint(m, m * wol**2, rng.uniform(10, 500), "random")
+    r = tuner.solve(plant)
+    d = closed_form_design(plant.mass, plant.stiffness, plant.current_gain, damping, p.spec.bandwidth)
+    assert r.status is TuneStatus.OPTIMAL
+    for k in ("Ka", "Kv", "Ki", "Kf"):
+        assert _rel(getattr(r.gains, k), getattr(d.gains, k)) <= 1e-8, (k, seed)
+
+
+def test_closed_form_cli(capsys):
+    assert main(["tune", str(CLOSED_FORM), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["status"] == "optimal"
+    for k in ("Ka", "Kv", "Ki", "Kf"):
+        assert _rel(r["gains"][k], r["analytic"][k]) <= 1e-8
+
+
+@pytest.mark.slow
+def test_infeasible_spec_exits_1(tmp_path, capsys):
+    """A gust bound far below what any controller with a 1 ms delay can hold is reported infeasible, exit 1."""
+    code = main(["tune", str(ROOT / "problems" / "worksheet.toml"), "--json", "--out", str(tmp_path),
+                 "--set", 'constraints.gust_gap="0.00001 in"', "--set", "uncertainty.mass_min=1.0",
+                 "--set", "uncertainty.mass_max=1.0", "--set", "uncertainty.stiffness=0.0", "--set", "uncertainty.current_gain=0.0"])
+    captured = capsys.readouterr()
+    assert code == 1
+    r = json.loads(captured.out)
+    assert r["status"] in ("infeasible", "not_verified", "failed")
+    assert r["status"] != "optimal" and "design failure" in captured.err
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == r["status"]  # nothing computed is lost
+
+
+@pytest.mark.slow
+def test_tuning_meets_sensitivity_limit_closed_form_breaks_it():
+    """With Ms <= 2 only, the tuner finds a design the independent check accepts; the closed form has Ms > 2."""
+    p = load_problem(ROOT / "problems" / "worksheet.toml", [
+        'constraints.gust_gap="0 in"', 'constraints.descent_gap="0 in"', 'constraints.phase_margin="0 deg"',
+        'constraints.delay_margin="0 s"', 'constraints.coil_limit_scenarios="none"', "constraints.max_sensitivity=2.0",
+        "uncertainty.mass_min=1.0", "uncertainty.mass_max=1.0", "uncertainty.stiffness=0.0", "uncertainty.current_gain=0.0"])
+    r = Tuner(p).solve()
+    assert r.status is TuneStatus.OPTIMAL, r.constraints
+    ms = next(c for c in r.constraints if c["name"] == "Ms")
+    assert ms["value"] <= 2.0 * 1.01 and ms["active"]
+    from maglev_opt.analysis.robustness import robustness
+    from maglev_opt.model.loop_model import loop_model
+
+    model = loop_model(p)
+    d = closed_form_design(model.plant.mass, model.plant.stiffness, model.plant.current_gain, p.spec.damping, p.spec.bandwidth)
+    assert robustness(model.loop_gain(d.gains.vector)).Ms > 2.3
+    assert math.isfinite(r.objective) and r.objective > 0
