@@ -34,14 +34,43 @@ def foundation_figures() -> dict:
     }
 
 
-def main() -> None:
-    sections = {"foundation": foundation_figures}
-    try:
-        from .certify.bench import bench as certify_bench
+def tuner_figures() -> dict:
+    """Build, cold and warm solves: closed-form mode on the worksheet, tuning mode on an Ms-limited worksheet."""
+    from .design.tuning import Tuner
+    from .problem import load_problem
 
-        sections["certificates"] = certify_bench
-    except ImportError:
-        pass
+    out = {}
+    closed = load_problem(ROOT / "problems" / "closed_form.toml")
+    t0 = time.perf_counter()
+    tuner = Tuner(closed)
+    out["closed-form mode: build [ms]"] = 1e3 * (time.perf_counter() - t0)
+    first = tuner.solve()
+    out["closed-form mode: cold solve, IPOPT only [ms]"] = 1e3 * statistics.median(tuner.solve().solver["solve_time_s"] for _ in range(5))
+    out["closed-form mode: warm solve, IPOPT only [ms]"] = 1e3 * statistics.median(
+        tuner.solve(warm_start=first.warm_start).solver["solve_time_s"] for _ in range(5))
+    out["closed-form mode: solve incl. independent check [ms]"] = 1e3 * median_time(lambda: tuner.solve(warm_start=first.warm_start), 3)
+    ms_only = load_problem(ROOT / "problems" / "worksheet.toml", [
+        'constraints.gust_gap="0 in"', 'constraints.descent_gap="0 in"', 'constraints.phase_margin="0 deg"',
+        'constraints.delay_margin="0 s"', 'constraints.coil_limit_scenarios="none"', "constraints.max_sensitivity=2.0",
+        "uncertainty.mass_min=1.0", "uncertainty.mass_max=1.0", "uncertainty.stiffness=0.0", "uncertainty.current_gain=0.0"])
+    t0 = time.perf_counter()
+    tuner = Tuner(ms_only)
+    out["tuning mode (Ms <= 2, nominal model): build [s]"] = time.perf_counter() - t0
+    cold = tuner.solve()
+    out["tuning mode: status"] = cold.status.value
+    out["tuning mode: cold solve, IPOPT only [ms]"] = 1e3 * cold.solver["solve_time_s"]
+    out["tuning mode: warm solve, IPOPT only [ms]"] = 1e3 * statistics.median(
+        tuner.solve(warm_start=cold.warm_start).solver["solve_time_s"] for _ in range(3))
+    return out
+
+
+def main() -> None:
+    sections = {"foundation": foundation_figures, "tuner": tuner_figures}
+    from .certify.bench import bench as certify_bench
+    from .sweep.bench import bench as sweep_bench
+
+    sections["certificates"] = certify_bench
+    sections["sweeps"] = sweep_bench
     for name, fn in sections.items():
         print(f"== {name} (medians)")
         for label, value in fn().items():

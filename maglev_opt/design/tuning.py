@@ -157,9 +157,8 @@ class Tuner:
             got = characteristic_coefficients(A, scale)
             want = [1, (wol + 2 * zeta * w_cl) / scale, (w_cl**2 + 2 * zeta * w_cl * wol) / scale**2, wol * w_cl**2 / scale**3]
             add("characteristic polynomial", ca.vertcat(*[got[k] - want[k] for k in (1, 2, 3)]), 0.0, 0.0)
-            # The cancellation (integral zero on the stable open-loop pole), as the worksheet imposes it,
-            # and stability: the polynomial equations alone also admit an unstable, non-physical root.
-            add("cancellation", Ki / wol - 1.0, 0.0, 0.0)
+            # The target's factor (s + wOL) is the cancellation; Routh rows keep the solve on the stable
+            # root (the equations also admit non-physical roots).
             add("stability (Routh)", ca.vertcat(*routh_first_column(got)), 1e-10, np.inf)
             objective = (w_cl / scale - 1.0) ** 2 * 0.0 + ca.sumsqr(z) * 0.0
             x = ca.vertcat(z, w_cl)
