@@ -1,0 +1,54 @@
+"""Problem-file sections of the vehicle study: [vehicle] (12 canted modules, rigid body) and [ride] (ride quality at speed)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .. import units as U
+from ..problem import key
+
+FT = 0.3048
+SLUG_FT2 = 14.593902937206364 * FT**2
+LBF_PER_FT = 4.4482216152605 / FT
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    mass: float | None = key(U.MASS, None, positive=True, example='"4192.5 slug"', doc="vehicle mass (default: plant.mass, the car the loop carries)")
+    front_arm: float = key(U.LENGTH, 56.7 * FT, positive=True, example='"56.7 ft"', doc="longitudinal lever arm of the outer module pairs (worksheet: 56.7 ft)")
+    middle_arm: float = key(U.LENGTH, 11.52 * FT, positive=True, example='"11.52 ft"', doc="lever arm of the middle module pairs (worksheet: 11.52 ft)")
+    inner_arm: float = key(U.LENGTH, 5.76 * FT, positive=True, example='"5.76 ft"', doc="lever arm of the inner module pairs (worksheet: 5.76 ft)")
+    cant_angle: float = key(U.ANGLE, math.radians(35.0), positive=True, maximum=math.radians(80.0), example='"35 deg"',
+                            doc="magnet cant from vertical, module forces and (physics mode) everything else")
+    worksheet_pitch_cant_angle: float = key(U.ANGLE, math.radians(37.0), positive=True, maximum=math.radians(80.0), example='"37 deg"',
+                                            doc="the cant the worksheet's pitch equation uses (slip 4; worksheet mode only)")
+    worksheet_rail_stiffness: float = key(U.STIFFNESS, 1.0 * LBF_PER_FT, nonnegative=True, example='"1 lbf/ft"',
+                                          doc="unit spring the worksheet multiplies sum L_i^2 by in eq. 31-32 (worksheet mode only)")
+    pitch_inertia: float = key(U.MOMENT_OF_INERTIA, 882500 * SLUG_FT2, positive=True, example='"882500 slug*ft^2"', doc="pitch moment of inertia")
+    yaw_inertia: float = key(U.MOMENT_OF_INERTIA, 882500 * SLUG_FT2, positive=True, example='"882500 slug*ft^2"', doc="yaw moment of inertia")
+    roll_inertia: float = key(U.MOMENT_OF_INERTIA, 60000 * SLUG_FT2, positive=True, example='"60000 slug*ft^2"',
+                              doc="roll moment of inertia (not in the worksheet; an assumed value)")
+    half_width: float = key(U.LENGTH, 4.0 * FT, positive=True, example='"4 ft"', doc="lateral distance of each magnet from the centreline (physics mode)")
+    pole_offset: float = key(U.LENGTH, 0.0254, nonnegative=True, example='"1 in"',
+                             doc="lateral magnet-to-rail pole offset; its fringing field is the passive roll spring (physics mode)")
+    roll_damping: float = key(U.DIMENSIONLESS, 0.05, nonnegative=True, maximum=2.0, example="0.05",
+                              doc="damping ratio of the passive roll mode (eddy currents; an assumed value)")
+    lateral_gust: float = key(U.FORCE, 44482.216152605, example='"10000 lbf"', doc="lateral gust force for the sway/yaw recovery scenario")
+    lateral_gust_arm: float = key(U.LENGTH, 10 * FT, example='"10 ft"', doc="where the lateral gust acts, ahead of the centre of mass (gives yaw)")
+    horizon: float = key(U.TIME, 2.0, positive=True, example='"2 s"', doc="simulated time of the vehicle scenarios")
+
+
+@dataclass(frozen=True)
+class RideSpec:
+    speed: float = key(U.VELOCITY, 500 / 3.6, positive=True, example='"500 km/h"', doc="vehicle speed V")
+    roughness: float = key(U.PSD_ROUGHNESS, 1.0e-8, positive=True, example='"1e-8 m"',
+                           doc="A in the guideway PSD S(Omega) = A / (Omega^2 + Omega_c^2), one-sided, Omega in rad/m")
+    cutoff: float = key(U.SPATIAL_FREQUENCY, 0.05, positive=True, example='"0.05 rad/m"', doc="cut-off Omega_c below which the PSD levels off")
+    monte_carlo_runs: int = key(int, 200, minimum=10, maximum=100000, doc="realizations of the Monte Carlo cross-check")
+    monte_carlo_duration: float = key(U.TIME, 5.0, positive=True, example='"5 s"', doc="length of each Monte Carlo realization")
+    monte_carlo_step: float = key(U.TIME, 1e-3, positive=True, example='"1 ms"', doc="time step of the Monte Carlo simulation (exact discretization)")
+    seed: int = key(int, 1, minimum=0, doc="random seed of the Monte Carlo cross-check")
+
+
+SECTIONS = {"vehicle": VehicleSpec, "ride": RideSpec}

@@ -1,0 +1,46 @@
+"""``maglev-opt vehicle`` end to end: JSON in SI with a units map, figures, exit codes."""
+
+import json
+
+import pytest
+
+from maglev_opt.cli.main import main
+from problems import ROOT
+
+VEHICLE = str(ROOT / "problems" / "vehicle.toml")
+FAST = ['scenarios.descent.duration="1 s"', 'scenarios.descent.horizon="1 s"', "ride.monte_carlo_runs=20",
+        'ride.monte_carlo_duration="1 s"']
+
+
+def sets(items):
+    out = []
+    for item in items:
+        out += ["--set", item]
+    return out
+
+
+@pytest.mark.slow
+def test_json_and_figures(tmp_path, capsys):
+    assert main(["vehicle", VEHICLE, "--json", "--out", str(tmp_path), *sets(FAST)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["units"]["motions"]["z"] == "m"
+    assert result["certificate"]["certified"] is True
+    assert set(result["nonlinear"]) == {"gust", "descent", "step", "combined"}
+    assert json.loads((tmp_path / "summary.json").read_text())["form"] == "coupled rigid body"
+    for stem in ("vehicle_gust", "vehicle_descent", "module_gaps_gust", "sway_yaw_recovery"):
+        assert (tmp_path / f"{stem}.png").exists() and (tmp_path / f"{stem}.svg").exists()
+
+
+def test_tuned_without_tuner_or_bad_key_exits_2(capsys):
+    try:
+        import maglev_opt.design.tuning  # noqa: F401
+        has_tuner = True
+    except ImportError:
+        has_tuner = False
+    if not has_tuner:
+        assert main(["vehicle", VEHICLE, "--design", "tuned"]) == 2
+        assert "tuner" in capsys.readouterr().err
+    assert main(["vehicle", VEHICLE, "--set", 'vehicle.cant_angle="-5 deg"']) == 2
+    err = capsys.readouterr().err
+    assert "vehicle.cant_angle" in err and "fix:" in err
+    assert main(["vehicle", VEHICLE, "--set", 'ride.speed="3 kg"']) == 2
