@@ -160,7 +160,7 @@ class Tuner:
             # The target's factor (s + wOL) is the cancellation; Routh rows keep the solve on the stable
             # root (the equations also admit non-physical roots).
             add("stability (Routh)", ca.vertcat(*routh_first_column(got)), 1e-10, np.inf)
-            objective = (w_cl / scale - 1.0) ** 2 * 0.0 + ca.sumsqr(z) * 0.0
+            objective = ca.SX(0)  # a feasibility problem: the spec's equations fix the gains
             x = ca.vertcat(z, w_cl)
             self._bandwidth_index = n_gain_vars
         else:
@@ -216,7 +216,6 @@ class Tuner:
         scaling = balancing_scaling(ref_sys.A)
         norm = np.linalg.norm(ref_sys.A * np.outer(1 / scaling, scaling), 1) * dt
         squarings = squarings_for(norm * 4.0)  # head-room: trial gains may be faster than the reference
-        ref_peak = max(abs(ref_sys.C[0] @ np.zeros(ref_sys.A.shape[0])), 1e-12)
         inputs = np.stack([np.array([self.scenarios[s].input_at(k * dt) for k in range(n_steps + 1)]) for s in SCENARIO_ORDER], axis=2)
         ise_terms = []
         peak_rows = []
@@ -296,7 +295,7 @@ class Tuner:
         if objective_name.startswith("peak"):
             probe = ca.Function("probe", [z, p], [ca.vertcat(*peak_rows)])
             ref = float(np.max(np.abs(np.array(probe(np.zeros(z.numel()), self._parameters(self.model.plant, nominal_ref))))))
-            ref = max(ref, ref_peak)
+            ref = max(ref, 1e-12)  # guard the scaling against a zero peak
             e = ca.vertcat(*peak_rows) / ref
             add("objective epigraph", ca.vertcat(e - t_epi, -e - t_epi), -np.inf, 0.0)
             self._objective_scale = ref
@@ -325,7 +324,6 @@ class Tuner:
             return self._failure(TuneStatus.FAILED, f"no closed-form reference: {exc}", plant)
         params = self._parameters(plant, ref)
         messages = []
-        rounds = 0
         result = None
         starts = self._starts(warm_start)
         for attempt, (x0, duals) in enumerate(starts):
