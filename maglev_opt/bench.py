@@ -34,8 +34,8 @@ def foundation_figures() -> dict:
     }
 
 
-def tuner_figures() -> dict:
-    """Build, cold and warm solves: closed-form mode on the worksheet, tuning mode on an Ms-limited worksheet."""
+def tuner_figures(repeats: int = 3) -> dict:
+    """Build, cold and warm solves in closed-form and tuning mode, and the SLSQP baseline on the same tuning problem."""
     from .design.tuning import Tuner
     from .problem import load_problem
 
@@ -49,19 +49,82 @@ def tuner_figures() -> dict:
     out["closed-form mode: warm solve, IPOPT only [ms]"] = 1e3 * statistics.median(
         tuner.solve(warm_start=first.warm_start).solver["solve_time_s"] for _ in range(5))
     out["closed-form mode: solve incl. independent check [ms]"] = 1e3 * median_time(lambda: tuner.solve(warm_start=first.warm_start), 3)
-    ms_only = load_problem(ROOT / "problems" / "worksheet.toml", [
-        'constraints.gust_gap="0 in"', 'constraints.descent_gap="0 in"', 'constraints.phase_margin="0 deg"',
-        'constraints.delay_margin="0 s"', 'constraints.coil_limit_scenarios="none"', "constraints.max_sensitivity=2.0",
-        "uncertainty.mass_min=1.0", "uncertainty.mass_max=1.0", "uncertainty.stiffness=0.0", "uncertainty.current_gain=0.0"])
+
+    problem = load_problem(ROOT / "problems" / "worksheet.toml")
     t0 = time.perf_counter()
-    tuner = Tuner(ms_only)
-    out["tuning mode (Ms <= 2, nominal model): build [s]"] = time.perf_counter() - t0
-    cold = tuner.solve()
+    tuner = Tuner(problem)
+    out["tuning mode (worksheet.toml, 9 models): build [s]"] = time.perf_counter() - t0
+    colds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        cold = Tuner(problem).solve()
+        colds.append((time.perf_counter() - t0, cold))
+    cold = colds[-1][1]
     out["tuning mode: status"] = cold.status.value
-    out["tuning mode: cold solve, IPOPT only [ms]"] = 1e3 * cold.solver["solve_time_s"]
-    out["tuning mode: warm solve, IPOPT only [ms]"] = 1e3 * statistics.median(
-        tuner.solve(warm_start=cold.warm_start).solver["solve_time_s"] for _ in range(3))
+    out["tuning mode: objective, peak gust gap [m]"] = cold.objective
+    out["tuning mode: cold solve, IPOPT only [s]"] = statistics.median(c.solver["solve_time_s"] for _, c in colds)
+    out["tuning mode: cold solve incl. build, screening, active set, check [s]"] = statistics.median(t for t, _ in colds)
+    warm = [tuner.solve(warm_start=cold.warm_start) for _ in range(repeats)]
+    out["tuning mode: warm solve, IPOPT only [s]"] = statistics.median(w.solver["solve_time_s"] for w in warm)
+    out["tuning mode: warm solve incl. independent check [s]"] = median_time(lambda: tuner.solve(warm_start=cold.warm_start), repeats)
+    baseline = slsqp_baseline(tuner)
+    out["SLSQP baseline: status"] = baseline["status"]
+    out["SLSQP baseline: objective, peak gust gap [m]"] = baseline["objective"]
+    out["SLSQP baseline: violated limits (independent check)"] = baseline["violated"]
+    out["SLSQP baseline: solve [s]"] = baseline["time_s"]
+    out["SLSQP baseline / IPOPT cold solve, time ratio"] = baseline["time_s"] / out["tuning mode: cold solve, IPOPT only [s]"]
     return out
+
+
+def slsqp_baseline(tuner) -> dict:
+    """The same tuning problem solved the way a user without CasADi would: scipy SLSQP, finite differences.
+
+    Same model set, same sampled rows (every candidate row of every model,
+    evaluated numerically, aggregated to one max per limit and model as a user
+    would write it), same start (the tuner's screened point), same tolerance
+    and the same independent check afterwards.
+    """
+    import numpy as np
+    import scipy.optimize
+
+    from .design.tuning_rows import EPIGRAPH
+
+    plant = tuner.model.plant
+    ref = tuner._reference(plant)
+    params = tuner._parameters(plant, ref)
+    x0 = tuner._screen(params, 1)[0][: tuner._n_gain_vars]
+    kinds = tuner._rows.kinds
+    groups = [g for g in tuner._rows.groups if g.kind != EPIGRAPH]
+    epigraph = kinds == EPIGRAPH
+
+    def full(z):
+        x = np.zeros(tuner._x.numel())
+        x[: tuner._n_gain_vars] = z
+        return tuner._all_rows(x, params)
+
+    def objective(z):
+        return float(np.max(np.abs(full(z)[:, epigraph]))) / tuner._objective_scale
+
+    def margins(z):
+        values = full(z)
+        x = np.zeros(tuner._x.numel())
+        x[: tuner._n_gain_vars] = z
+        x[tuner._n_gain_vars] = 1.0
+        c = tuner._closeness(values, x)
+        # 1 - closeness >= 0 per limit and model; stability rows enter as a large violation.
+        return np.array([1.0 - min(np.max(c[i, g.start:g.stop]), 1e3) for i in range(c.shape[0]) for g in groups])
+
+    span = np.log(tuner.spec.gain_range)
+    t0 = time.perf_counter()
+    sol = scipy.optimize.minimize(objective, x0, method="SLSQP", constraints=[{"type": "ineq", "fun": margins}],
+                                  bounds=[(-span, span)] * len(x0), options={"ftol": 1e-7, "maxiter": 300})
+    elapsed = time.perf_counter() - t0
+    gains = np.array(tuner._gains_fn(sol.x, params)).ravel()
+    check = tuner.check(gains)
+    return {"status": "converged" if sol.success else f"failed ({sol.message})", "time_s": elapsed,
+            "objective": max((c["value"] for c in check if c["name"] == "peak gap error, gust"), default=float("nan"))
+            if sol.success else float(objective(sol.x) * tuner._objective_scale),
+            "violated": len([c for c in check if not c["satisfied"]]), "evaluations": int(sol.nfev)}
 
 
 def main() -> None:

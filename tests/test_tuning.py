@@ -88,3 +88,62 @@ def test_tuning_meets_sensitivity_limit_closed_form_breaks_it():
     d = closed_form_design(model.plant.mass, model.plant.stiffness, model.plant.current_gain, p.spec.damping, p.spec.bandwidth)
     assert robustness(model.loop_gain(d.gains.vector)).Ms > 2.3
     assert math.isfinite(r.objective) and r.objective > 0
+
+
+@pytest.fixture(scope="module")
+def worksheet_tuned(tmp_path_factory):
+    """The default worksheet problem tuned once through the CLI (JSON, summary and figures)."""
+    out = tmp_path_factory.mktemp("tuned")
+    import contextlib
+    import io
+
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        code = main(["tune", str(ROOT / "problems" / "worksheet.toml"), "--json", "--out", str(out)])
+    return code, json.loads(buffer.getvalue()), out
+
+
+@pytest.mark.slow
+def test_worksheet_defaults_tuned_meets_every_limit(worksheet_tuned):
+    code, r, _ = worksheet_tuned
+    assert code == 0 and r["status"] == "optimal"
+    assert r["constraints"] and all(c["satisfied"] for c in r["constraints"])
+    names = {c["name"] for c in r["constraints"]}
+    # Every limit of the problem file is checked at every model of the set (1 nominal + 8 corners).
+    assert {"peak gap error, gust", "peak gap error, descent", "Ms", "phase margin", "delay margin"} <= names
+    assert {f"peak coil current, {s}" for s in ("gust", "descent", "step", "combined")} <= names
+    assert len(r["models"]) == 9
+
+
+@pytest.mark.slow
+def test_worksheet_force_limit_active_and_nlp_agrees_with_check(worksheet_tuned):
+    _, r, _ = worksheet_tuned
+    coil = {c["name"]: c for c in r["constraints"] if c["name"].startswith("peak coil current")}
+    active = [c for c in coil.values() if c["active"]]
+    assert active, "the 15 kA-turn limit binds in some scenario"
+    for c in r["constraints"]:
+        if c["name"].startswith("peak") and c["value"] > 0.2 * c["bound"]:
+            # The NLP's sampled value and the independent exact re-evaluation agree within 1 %.
+            assert c["nlp_value"] == pytest.approx(c["value"], rel=0.01), c
+
+
+@pytest.mark.slow
+def test_worksheet_closed_form_breaks_limits_the_tuned_design_meets(worksheet_tuned):
+    _, r, out = worksheet_tuned
+    broken = {c["name"] for c in r["analytic_check"] if not c["satisfied"]}
+    assert {"peak coil current, step", "Ms"} <= broken
+    # The check of the closed form is the same check: its Ms agrees with an independent robustness run.
+    from maglev_opt.analysis.robustness import robustness
+    from maglev_opt.model.loop_model import loop_model
+    from maglev_opt.model.magnet import OperatingPoint
+
+    p = load_problem(ROOT / "problems" / "worksheet.toml")
+    model = loop_model(p)
+    ms = next(c for c in r["analytic_check"] if c["name"] == "Ms")
+    f = r["models"][ms["model"]]
+    plant = OperatingPoint(model.plant.mass * f["mass_factor"], model.plant.stiffness * f["stiffness_factor"],
+                           model.plant.current_gain * f["current_gain_factor"], "corner")
+    a = r["analytic"]
+    assert robustness(model.loop_gain([a["Ka"], a["Kv"], a["Ki"], a["Kf"]], plant)).Ms == pytest.approx(ms["value"], rel=1e-9)
+    for stem in ("design_comparison", "bode", "nyquist"):
+        assert (out / f"{stem}.png").stat().st_size > 10_000

@@ -80,6 +80,15 @@ def _augmented(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return M
 
 
+def _expm(M: np.ndarray) -> np.ndarray:
+    """expm in balanced coordinates: the states mix metres and ampere-turns, and scipy's
+    scaling-and-squaring on the raw matrix took ~7 ms (many squarings) instead of ~0.1 ms.
+    The power-of-two balancing is exact in floating point."""
+    _, (scale, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    balanced = M * scale[None, :] / scale[:, None]
+    return scipy.linalg.expm(balanced) * scale[:, None] / scale[None, :]
+
+
 @dataclass(frozen=True)
 class Response:
     """Outputs on a time grid, plus exact evaluation at any instant."""
@@ -89,6 +98,7 @@ class Response:
     t: np.ndarray
     y: np.ndarray  # (len(t), n_outputs)
     _segment_states: tuple  # augmented state at the start of each segment
+    _states: np.ndarray | None = None  # augmented state at every sample (for refining peaks)
 
     def output(self, name: str) -> np.ndarray:
         return self.y[:, self.system.output_names.index(name)]
@@ -99,23 +109,70 @@ class Response:
         k = min(int(np.searchsorted(times, t, side="right")) - 1, len(times) - 2)
         k = max(k, 0)
         n, m = self.system.B.shape
-        z = scipy.linalg.expm(_augmented(self.system.A, self.system.B) * (t - times[k])) @ self._segment_states[k]
+        z = _expm(_augmented(self.system.A, self.system.B) * (t - times[k])) @ self._segment_states[k]
         return self.system.C @ z[:n] + self.system.D @ z[n:n + m]
 
     def peak(self, name: str) -> tuple[float, float]:
-        """(time, signed value) of the largest |output|, refined between samples."""
+        """(time, signed value) of the largest |output|, refined between samples.
+
+        The two sample intervals around the largest sample are re-sampled 64 times
+        finer by one exact exponential, and the extremum of the parabola through
+        the best three fine points is evaluated exactly. A bounded scalar search
+        did the same with ~20 exponentials per peak, which dominated the tuner's check.
+        """
         i = self.system.output_names.index(name)
         series = np.abs(self.y[:, i])
         j = int(np.argmax(series))
-        lo, hi = self.t[max(j - 1, 0)], self.t[min(j + 1, len(self.t) - 1)]
-        best_t, best_v = self.t[j], self.y[j, i]
-        if hi > lo:
-            res = scipy.optimize.minimize_scalar(lambda s: -abs(self.exact(s)[i]), bounds=(lo, hi), method="bounded",
-                                                 options={"xatol": 1e-10 * max(1.0, hi)})
-            value = self.exact(res.x)[i]
-            if abs(value) > abs(best_v):
-                best_t, best_v = float(res.x), float(value)
-        return float(best_t), float(best_v)
+        best_t, best_v = float(self.t[j]), float(self.y[j, i])
+        lo_j, hi_j = max(j - 1, 0), min(j + 1, len(self.t) - 1)
+        lo, hi = self.t[lo_j], self.t[hi_j]
+        if hi <= lo:
+            return best_t, best_v
+        breaks = np.asarray(self.scenario.times)
+        if self._states is None or np.any((breaks > lo) & (breaks < hi)):
+            candidates = np.linspace(lo, hi, 65)  # a breakpoint inside: no single exponential spans it
+            values = np.array([self.exact(s)[i] for s in candidates])
+        else:
+            n, m = self.system.B.shape
+            step = (hi - lo) / 64
+            E = _expm(_augmented(self.system.A, self.system.B) * step)
+            z = self._states[lo_j].copy()
+            values = np.empty(65)
+            for k in range(65):
+                values[k] = self.system.C[i] @ z[:n] + self.system.D[i] @ z[n:n + m]
+                z = E @ z
+            candidates = lo + step * np.arange(65)
+        k = int(np.argmax(np.abs(values)))
+        t_best, v_best = candidates[k], values[k]
+        if 0 < k < 64:
+            y0, y1, y2 = np.abs(values[k - 1:k + 2])
+            curvature = y0 - 2 * y1 + y2
+            if curvature < 0:
+                offset = 0.5 * (y0 - y2) / curvature
+                t_vertex = candidates[k] + offset * (candidates[1] - candidates[0])
+                v_vertex = float(self.exact(t_vertex)[i])
+                if abs(v_vertex) > abs(v_best):
+                    t_best, v_best = t_vertex, v_vertex
+        if abs(v_best) > abs(best_v):
+            best_t, best_v = float(t_best), float(v_best)
+        return best_t, best_v
+
+
+def _propagate(E: np.ndarray, z0: np.ndarray, count: int, block: int = 64) -> np.ndarray:
+    """z_k = E^k z0 for k = 0..count-1, a block of powers at a time (Python loops over blocks, not samples)."""
+    block = max(1, min(block, count))
+    powers = np.empty((block,) + E.shape)
+    powers[0] = np.eye(E.shape[0])
+    for k in range(1, block):
+        powers[k] = E @ powers[k - 1]
+    jump = E @ powers[-1]
+    out = np.empty((count, z0.size))
+    z = z0
+    for start in range(0, count, block):
+        stop = min(start + block, count)
+        out[start:stop] = powers[: stop - start] @ z
+        z = jump @ z
+    return out
 
 
 def simulate(system: StateSpace, scenario: Scenario, samples_per_second: float = 2000.0, min_samples: int = 400) -> Response:
@@ -124,7 +181,7 @@ def simulate(system: StateSpace, scenario: Scenario, samples_per_second: float =
     M = _augmented(system.A, system.B)
     times, values = scenario.times, np.asarray(scenario.values, dtype=float)
     total = max(min_samples, int(np.ceil(scenario.horizon * samples_per_second)))
-    t_all, y_all, starts = [], [], []
+    t_parts, z_parts, starts = [], [], []
     x = np.zeros(n)
     for k in range(len(times) - 1):
         t0, t1 = times[k], times[k + 1]
@@ -132,14 +189,15 @@ def simulate(system: StateSpace, scenario: Scenario, samples_per_second: float =
         slope = (values[k + 1] - values[k]) / (t1 - t0)
         z = np.concatenate([x, values[k], slope])
         starts.append(z.copy())
-        E = scipy.linalg.expm(M * ((t1 - t0) / steps))
-        for s in range(steps + (k == len(times) - 2)):
-            t_all.append(t0 + (t1 - t0) * s / steps)
-            y_all.append(system.C @ z[:n] + system.D @ z[n:n + m])
-            z = E @ z
+        E = _expm(M * ((t1 - t0) / steps))
+        count = steps + (k == len(times) - 2)
+        t_parts.append(t0 + (t1 - t0) * np.arange(count) / steps)
+        z_parts.append(_propagate(E, z, count))
         # restart the next segment from the exact state at t1 (not the accumulated product)
-        x = (scipy.linalg.expm(M * (t1 - t0)) @ starts[-1])[:n]
-    return Response(system, scenario, np.array(t_all), np.array(y_all), tuple(starts))
+        x = (_expm(M * (t1 - t0)) @ starts[-1])[:n]
+    states = np.concatenate(z_parts)
+    y = states[:, :n] @ system.C.T + states[:, n:n + m] @ system.D.T
+    return Response(system, scenario, np.concatenate(t_parts), y, tuple(starts), states)
 
 
 def scenario_metrics(response: Response, end_of_ramp: float | None = None) -> dict:

@@ -26,10 +26,12 @@ def sensitivity(loop: StateSpace) -> StateSpace:
 
 
 def loop_response(loop: StateSpace, omega: np.ndarray) -> np.ndarray:
-    """L(jw) on a grid, by one complex solve per frequency."""
+    """L(jw) on a grid, by one batched complex solve (no eigenvectors: they are ill-conditioned near a cancellation)."""
+    omega = np.atleast_1d(np.asarray(omega, dtype=float))
     n = loop.A.shape[0]
-    I = np.eye(n)
-    return np.array([(loop.C @ np.linalg.solve(1j * w * I - loop.A, loop.B))[0, 0] + loop.D[0, 0] for w in omega])
+    lhs = 1j * omega[:, None, None] * np.eye(n)[None] - loop.A[None]
+    rhs = np.broadcast_to(loop.B.astype(complex), (len(omega),) + loop.B.shape)
+    return (loop.C @ np.linalg.solve(lhs, rhs))[:, 0, 0] + loop.D[0, 0]
 
 
 @dataclass(frozen=True)

@@ -23,17 +23,26 @@ from .lmi import (
     certify_robust_decay,
     largest_certifiable_box,
 )
+from .polytope import BOX_PARAMETERS, LoopFamily, LoopPolytope, UncertaintyBox
+from .rounding import ROUNDING_BOUND, PerturbationBound, balanced_norm, tolerated_perturbation, vertex_balancing
 
 __all__ = [
+    "BOX_PARAMETERS",
+    "ROUNDING_BOUND",
     "BoxCertificate",
     "CertificateStatus",
     "DecayCertificate",
     "ExactCheck",
     "HinfCertificate",
     "HinfNormResult",
+    "LoopFamily",
+    "LoopPolytope",
     "PDResult",
+    "PerturbationBound",
     "RobustCertificate",
     "SolverInfo",
+    "UncertaintyBox",
+    "balanced_norm",
     "bounded_real_matrix",
     "certify_decay_rate",
     "certify_hinf_bound",
@@ -45,7 +54,9 @@ __all__ = [
     "largest_certifiable_box",
     "sigma_max_at",
     "to_rational_matrix",
+    "tolerated_perturbation",
     "verify_bounded_real_exact",
     "verify_common_lyapunov_exact",
     "verify_lyapunov_exact",
+    "vertex_balancing",
 ]

@@ -11,7 +11,7 @@ import numpy as np
 from .exact import verify_lyapunov_exact
 from .lmi import certify_decay_rate
 
-__all__ = ["WORKSHEET_A", "vehicle_example", "bench"]
+__all__ = ["WORKSHEET_A", "vehicle_example", "bench", "problem_bench"]
 
 #: 3-state levitation loop from the design worksheet (eigenvalues -44.43 +/- 44.43j, -28.36).
 WORKSHEET_A = np.array([
@@ -87,8 +87,9 @@ def bench(repeats: int = 5) -> dict:
     dict
         ``n3_certificate_s`` (LMI bisection + exact check), ``n3_exact_check_s``,
         ``n44_certificate_s`` (Lyapunov candidate + exact check; the dense SDP is skipped
-        above 16 states), ``n44_exact_check_s``, plus ``n44_states``, ``repeats`` and
-        whether both certificates passed (``certified``).
+        above 16 states), ``n44_exact_check_s``, plus ``n44_states``, ``repeats``,
+        whether both certificates passed (``certified``), and the worksheet problem's
+        figures of :func:`problem_bench`.
     """
     A3 = WORKSHEET_A
     A44 = vehicle_example()
@@ -109,4 +110,52 @@ def bench(repeats: int = 5) -> dict:
     if c44.certified:
         out["n44_exact_check_s"] = _median_time(
             lambda: verify_lyapunov_exact(A44, c44.P, c44.decay_rate), repeats)
+    out.update(problem_bench(repeats))
     return out
+
+
+def problem_bench(repeats: int = 3) -> dict:
+    """Median wall times of the certify job's parts on the worksheet problem (7-state loop, analytic gains).
+
+    Parameters
+    ----------
+    repeats : int, optional
+        Runs per figure (the largest-box search runs once).
+
+    Returns
+    -------
+    dict
+        ``worksheet_nominal_certificate_s`` (decay-rate LMI + exact check + rounding radius),
+        ``worksheet_exact_check_s``, ``worksheet_robust_certificate_s`` (polytope, common-P
+        bisection, exact check on every vertex), ``worksheet_largest_box_s``,
+        ``worksheet_vertices`` and whether the robust certificate passed.
+    """
+    from pathlib import Path
+
+    from ..design.analytic import closed_form_design
+    from ..jobs.certify import nominal_certificate, robust_certificate, search_largest_box
+    from ..model.loop_model import loop_model
+    from ..problem import load_problem
+    from .polytope import LoopFamily, UncertaintyBox
+
+    problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "worksheet.toml")
+    model = loop_model(problem)
+    p = model.plant
+    gains = closed_form_design(p.mass, p.stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth).gains
+    A = model.closed_loop(gains.vector).A
+    cert, _ = nominal_certificate(A)
+    family = LoopFamily(model, gains.vector)
+    box = UncertaintyBox.from_uncertainty(problem.section("uncertainty"), coil_lag=model.structure.coil_lag)
+    robust, _, _ = robust_certificate(family.polytope(box))
+    t0 = time.perf_counter()
+    search_largest_box(family, box)
+    largest_s = time.perf_counter() - t0
+    return {
+        "worksheet_nominal_certificate_s": _median_time(lambda: nominal_certificate(A), repeats),
+        "worksheet_exact_check_s": _median_time(lambda: verify_lyapunov_exact(A, cert.P, cert.decay_rate), repeats),
+        "worksheet_robust_certificate_s": _median_time(lambda: robust_certificate(family.polytope(box)), repeats),
+        "worksheet_largest_box_s": largest_s,
+        "worksheet_vertices": len(family.polytope(box).vertices),
+        "worksheet_robust_certified": bool(robust is not None and robust.certified),
+    }
+

@@ -8,7 +8,7 @@ from ..design.tuning import Tuner
 from ..errors import DesignFailure
 from ..jobs.analytic import analytic_study, units_map
 from ..problem import load_problem
-from ..report.text import Display, table
+from ..report.text import Display, limit_value, table
 
 
 def add_parser(sub, add_problem_arguments) -> None:
@@ -30,26 +30,64 @@ def run(args) -> int:
     out["mode"] = problem.mode
     out["closed_form_mode"] = tuner.closed_form
     out["units"] = dict(units_map(), constraints="SI of each limit (m, A, rad, s, 1)", objective="SI of the objective")
+    if not tuner.closed_form:
+        # The same independent check on the closed form: which limits the worksheet's design breaks.
+        out["analytic_check"] = tuner.check([analytic["gains"][k] for k in ("Ka", "Kv", "Ki", "Kf")])
     if result.gains is not None:
         out["gains"] = result.gains.to_dict(analytic["gains"]["omega_ol"])
-    if not result.ok:
-        raise DesignFailure(f"tuning {result.status.value}: " + "; ".join(
-            f"{c['name']} = {c['value']:.4g} (bound {c['bound']:.4g})" for c in result.violated) or result.solver.get("return_status", ""), out)
     if args.out is not None:
         write_summary(args.out, out, problem)
+        write_figures(args.out, problem, tuner, result, analytic)
+    if not result.ok:
+        raise DesignFailure(f"tuning {result.status.value}: " + ("; ".join(
+            f"{c['name']} = {c['value']:.4g} (bound {c['bound']:.4g})" for c in result.violated) or result.solver.get("return_status", "")), out)
     if args.json:
         print(dumps(out))
     else:
-        show = Display(problem.display)
-        g, a = result.gains, analytic["gains"]
-        rows = [(k, f"{getattr(g, k):.6g}   (closed form {a[k]:.6g})") for k in ("Ka", "Kv", "Ki")]
-        rows.append(("Kf", f"{show.kf(g.Kf)}   (closed form {show.kf(a['Kf'])})"))
-        print(f"maglev-opt tune: {problem.name} ({problem.mode} mode): {result.status.value}")
-        print(table(rows, "Gains"))
-        lines = [(c["name"], f"{c['value']:.5g} vs bound {c['bound']:.5g}" + ("  [active]" if c["active"] else "")) for c in result.constraints]
-        print(table(lines, "Limits (independent check, worst model, SI)"))
-        if result.robustness:
-            r = result.robustness
-            print(table([("Ms", f"{r['Ms']:.4g}"), ("phase margin", f"{math.degrees(r['phase_margin']):.3g} deg"),
-                         ("delay margin", f"{1e3 * r['delay_margin']:.3g} ms")], "Robustness (worst model)"))
+        print(text_report(problem, result, analytic, out.get("analytic_check")))
     return 0
+
+
+def text_report(problem, result, analytic: dict, analytic_check: list | None) -> str:
+    show = Display(problem.display)
+    g, a = result.gains, analytic["gains"]
+    lines = [f"maglev-opt tune: {problem.name} ({problem.mode} mode): {result.status.value}"]
+    rows = [("Ka", f"{g.Ka:.6g} s^2   (closed form {a['Ka']:.6g} s^2)"), ("Kv", f"{g.Kv:.6g} s   (closed form {a['Kv']:.6g} s)"),
+            ("Ki", f"{g.Ki:.6g} 1/s   (closed form {a['Ki']:.6g} 1/s)"), ("Kf", f"{show.kf(g.Kf)}   (closed form {show.kf(a['Kf'])})")]
+    if g.omega_z is not None:
+        rows.append(("wz", f"{g.omega_z:.6g} rad/s   (closed form {a['omega_z']:.6g} rad/s)"))
+    lines.append(table(rows, "Gains"))
+    closed = {c["name"]: c for c in (analytic_check or [])}
+    limit_rows = []
+    for c in result.constraints:
+        text = f"{limit_value(c['name'], c['value'], show)} vs bound {limit_value(c['name'], c['bound'], show)}"
+        if c.get("nlp_value") is not None and c["name"].startswith("peak"):
+            text += f" (NLP grid {limit_value(c['name'], c['nlp_value'], show)})"
+        text += "  [active]" if c["active"] else ""
+        if c["name"] in closed:
+            cf = closed[c["name"]]
+            text += f";  closed form {limit_value(c['name'], cf['value'], show)}" + ("" if cf["satisfied"] else " BREAKS IT")
+        limit_rows.append((c["name"], text))
+    lines.append(table(limit_rows, "Limits (independent check, worst model of the set)"))
+    if result.robustness:
+        r = result.robustness
+        lines.append(table([("Ms", f"{r['Ms']:.4g}"), ("phase margin", f"{math.degrees(r['phase_margin']):.3g} deg"),
+                            ("delay margin", f"{1e3 * r['delay_margin']:.3g} ms"),
+                            ("gain margins", f"{r['gain_margin_lower']:.3g} to {r['gain_margin_upper']:.3g}")], "Robustness (worst model)"))
+    s = result.solver
+    if "rounds" in s:
+        lines.append(table([("IPOPT", f"{s['return_status']}, {s['iterations']} iterations in {s['rounds']} active-set rounds, "
+                                      f"{s['solve_time_s']:.3g} s (build {s['build_time_s']:.3g} s)"),
+                            ("rows", f"{s['rows']} imposed of {s['candidate_rows']} candidates")], "Solver"))
+    lines += [f"note: {m}" for m in result.messages]
+    return "\n".join(lines)
+
+
+def write_figures(out_dir, problem, tuner, result, analytic) -> list[str]:
+    """Tuned against analytic responses, and Bode and Nyquist plots with the margins and the Ms circle."""
+    from ..report.design_figures import comparison_figures
+
+    if result.gains is None or tuner.closed_form:
+        return []
+    return comparison_figures(out_dir, problem, tuner.model, {"analytic": [analytic["gains"][k] for k in ("Ka", "Kv", "Ki", "Kf")],
+                                                              "tuned": list(result.gains.vector)})

@@ -3,15 +3,22 @@
 Formulation (see shared numerics notes for the measurements behind each choice):
 - decision variables are log-scaled gains relative to the closed form at the
   current plant, so every variable is O(1) whatever the mass and gap;
-- time responses use an exact first-order-hold step (an SX Taylor expm in
-  balanced coordinates), not RK4, and peak rows are imposed on every
-  ``peak_stride``-th sample; the check after the solve uses exact matrix
-  exponentials over the full horizon and, if a sample in between violates a
-  limit, that sample is added and the NLP rebuilt and re-solved;
-- |S(jw)| rows use characteristic polynomials, |S|^2 = |Dol|^2 / ((1+D)^2 |Dcl|^2),
-  so no complex arithmetic enters the NLP; phase and delay margins are rows
-  |1 + L| >= 2 sin(margin/2) switched on near the gain crossovers by their bounds;
-- stability (and the decay rate) is the Routh test on the shifted polynomial.
+- every row the NLP may impose for one plant model is one SX Function
+  (tuning_rows.py): exact first-order-hold responses on a multi-rate grid,
+  |S| and margin rows from characteristic polynomials, Routh rows. It is
+  built once; the NLP (MX) calls it once per model of the uncertainty set;
+- IPOPT sees only the rows near their limits (local maxima of each sampled
+  limit, and their neighbours). After every solve all rows of all models are
+  evaluated; any violated row is added and the NLP re-solved (rebuilding only
+  the cheap MX layer). The number of rows is what IPOPT's time scales with;
+- the start is screened: a small design of experiments around the closed form
+  is evaluated on the full row set, and IPOPT starts from the least-violating
+  point (the closed form itself breaks several limits on this problem);
+- after the active set settles, every limit is re-evaluated independently
+  (exact matrix exponentials over each full horizon, exact margins and Ms by
+  Hamiltonian bisection). If the check finds a limit the sampled rows missed
+  beyond the tolerance, that limit's rows are tightened by the observed ratio
+  and the NLP re-solved; a design the check rejects is never reported optimal.
 Everything a sweep changes (mass, stiffness, current gain, loop dynamics and
 the reference gains) is a parameter: the solver is built once and warm-started.
 """
@@ -30,14 +37,15 @@ from ..analysis.evaluate import evaluate_design
 from ..analysis.responses import worksheet_scenarios
 from ..analysis.robustness import robustness
 from ..errors import DesignFailure
-from ..model.closed_loop import LoopStructure, closed_loop_function, loop_gain_function
-from ..model.discretize import balancing_scaling, foh_matrices, squarings_for
+from ..model.closed_loop import LoopStructure, closed_loop_function
 from ..model.loop_model import loop_model
 from ..model.magnet import OperatingPoint
 from .analytic import Gains, closed_form_design
-from .polynomials import characteristic_coefficients, polynomial_at_jw, routh_first_column
+from .polynomials import characteristic_coefficients, routh_first_column
+from .tuning_rows import CEILING, EPIGRAPH, FLOOR, PEAK, ROUTH, build_candidate_rows
 
-SCENARIO_ORDER = ("gust", "descent", "step")  # simulated; "combined" is their sum on the same grid
+_IPOPT_DONE = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_IPOPT_INFEASIBLE = ("Infeasible_Problem_Detected", "Restoration_Failed", "Converged_To_Local_Infeasibility")
 
 
 class TuneStatus(str, Enum):
@@ -104,11 +112,10 @@ class Tuner:
         # The closed form assumes the ideal loop; closed-form mode poses and checks the spec there.
         self.model = loop_model(problem).ideal if self.closed_form else loop_model(problem)
         self.scenarios = worksheet_scenarios(problem)
-        # Every model is checked after each solve; the NLP carries only the nominal model
-        # and those that were found violating (an active set over models keeps the NLP small).
         self.all_factors = [(1.0, 1.0, 1.0)] if self.closed_form else _plant_models(self.model.plant, problem.section("uncertainty"))
-        self.factors = [self.all_factors[0]]
-        self.extra_samples: set[int] = set()
+        # Per-limit tightening of the sampled rows, learnt from the independent check (1 = the limit itself).
+        self._tightening: dict[str, float] = {}
+        self._solvers: dict = {}
         t0 = time.perf_counter()
         self._build()
         self.build_time_s = time.perf_counter() - t0
@@ -123,8 +130,6 @@ class Tuner:
         n_gain_vars = 4 if independent else 3
         z = ca.SX.sym("z", n_gain_vars)
         p = ca.SX.sym("p", 10)  # m, Kz, KIc, tau, w_sensor, delay, ref Ka, ref Kv, ref Ki, ref Kf
-        m, kz, kic = p[0], p[1], p[2]
-        loop = p[3:6]
         ref_ka, ref_kv, ref_ki, ref_kf = p[6], p[7], p[8], p[9]
         if independent:
             Ka, Kv, Ki, Kf = ref_ka * ca.exp(z[0]), ref_kv * ca.exp(z[1]), ref_ki * ca.exp(z[2]), ref_kf * ca.exp(z[3])
@@ -133,183 +138,202 @@ class Tuner:
             Ka, Kv, Ki, Kf = 1.0 / wz**2, 2.0 / wz, ref_ki * ca.exp(z[1]), ref_kf * ca.exp(z[2])
         gains = ca.vertcat(Ka, Kv, Ki, Kf)
         self._gains_fn = ca.Function("gains", [z, p], [gains], ["z", "p"], ["gains"])
-        extra = []  # auxiliary variables: epigraph t, decay rate alpha, or bandwidth wCL
-        rows, lbg, ubg, self._groups = [], [], [], {}
-
-        def add(name, expr, lo, hi, scale=1.0):
-            start = sum(r.numel() for r in rows)
-            rows.append(expr)
-            k = expr.numel()
-            lbg.extend(np.broadcast_to(lo, (k,)).tolist())
-            ubg.extend(np.broadcast_to(hi, (k,)).tolist())
-            self._groups.setdefault(name, []).append((start, start + k, scale))
-
-        nominal_ref = self._reference(self.model.plant)
-        if self.closed_form:
-            w_cl = ca.SX.sym("w_cl")
-            extra.append(w_cl)
-            ideal = LoopStructure(stiffness_on_gap=self.model.structure.stiffness_on_gap,
-                                  disturbance_over_D=self.model.structure.disturbance_over_D)
-            A = closed_loop_function(ideal)(gains, ca.vertcat(m, kz, kic), ca.DM.zeros(3))[0]
-            zeta = self.problem.spec.damping
-            wol = ca.sqrt(kz / m)
-            scale = self.problem.spec.bandwidth
-            got = characteristic_coefficients(A, scale)
-            want = [1, (wol + 2 * zeta * w_cl) / scale, (w_cl**2 + 2 * zeta * w_cl * wol) / scale**2, wol * w_cl**2 / scale**3]
-            add("characteristic polynomial", ca.vertcat(*[got[k] - want[k] for k in (1, 2, 3)]), 0.0, 0.0)
-            # The target's factor (s + wOL) is the cancellation; Routh rows keep the solve on the stable
-            # root (the equations also admit non-physical roots).
-            add("stability (Routh)", ca.vertcat(*routh_first_column(got)), 1e-10, np.inf)
-            objective = ca.SX(0)  # a feasibility problem: the spec's equations fix the gains
-            x = ca.vertcat(z, w_cl)
-            self._bandwidth_index = n_gain_vars
-        else:
-            x, objective = self._build_tuning(z, p, gains, loop, nominal_ref, extra, add)
-        self._x = x
         self._n_gain_vars = n_gain_vars
-        g = ca.vertcat(*rows)
-        self._g_fn = ca.Function("g", [x, p], [g])
-        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        nlp = {"x": x, "p": p, "f": objective, "g": g}
-        base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": self.spec.max_iterations, "ipopt.mu_strategy": "adaptive",
-                "ipopt.tol": 1e-12 if self.closed_form else 1e-8, "ipopt.acceptable_tol": 1e-10 if self.closed_form else 1e-6}
-        if not self.closed_form and self.spec.hessian == "limited-memory":
-            # The exact Hessian of the unrolled responses dominated build and solve time (measured: 100 s
-            # build, 65 s solve for 9 models); a quasi-Newton Hessian keeps both to seconds.
-            base["ipopt.hessian_approximation"] = "limited-memory"
-        self._solver_cold = ca.nlpsol("tune_cold", "ipopt", nlp, base)
-        warm = dict(base)
-        warm.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
-                     "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                     "ipopt.mu_init": 1e-4})
-        self._solver_warm = ca.nlpsol("tune_warm", "ipopt", nlp, warm)
-        n = x.numel()
-        self._lbx = np.full(n, -3.0)
-        self._ubx = np.full(n, 3.0)
         if self.closed_form:
-            self._lbx[-1] = self._ubx[-1] = self.problem.spec.bandwidth  # the spec fixes the bandwidth
-            self._lbx[:-1], self._ubx[:-1] = -3.0, 3.0
-
-    def _build_tuning(self, z, p, gains, loop, nominal_ref, extra, add):
-        spec, lim = self.spec, self.limits
-        structure = self.model.structure
-        dt = spec.time_step
-        window = min(spec.window, max(s.horizon for s in self.scenarios.values()))
-        n_steps = int(round(window / dt))
-        stride = spec.peak_stride
-        samples = sorted(set(range(1, n_steps + 1, stride)) | {k for k in self.extra_samples if k <= n_steps})
-        self._samples, self._dt, self._n_steps = samples, dt, n_steps
-        t_epi = ca.SX.sym("t")
-        alpha = ca.SX.sym("alpha")
-        objective_name = spec.objective
-        x_parts = [z]
-        if objective_name.startswith("peak"):
-            x_parts.append(t_epi)
-        if objective_name == "max_decay_rate":
-            x_parts.append(alpha)
-        x = ca.vertcat(*x_parts)
-        coil_limit = self.problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0
-        gap_bounds = {"gust": lim.gust_gap, "descent": lim.descent_gap, "step": lim.step_gap, "combined": lim.combined_gap}
-        # Reference magnitudes (closed form, nominal plant) so every row is O(1).
-        ref_sys = self.model.closed_loop(nominal_ref.vector)
-        scaling = balancing_scaling(ref_sys.A)
-        norm = np.linalg.norm(ref_sys.A * np.outer(1 / scaling, scaling), 1) * dt
-        squarings = squarings_for(norm * 4.0)  # head-room: trial gains may be faster than the reference
-        inputs = np.stack([np.array([self.scenarios[s].input_at(k * dt) for k in range(n_steps + 1)]) for s in SCENARIO_ORDER], axis=2)
-        ise_terms = []
-        peak_rows = []
-        omega = np.logspace(0, math.log10(3e4), spec.frequencies)
-        self._omega = omega
-        freq_scale = self.problem.spec.bandwidth
-        for i, (fm, fk, fi) in enumerate(self.factors):
-            plant_i = ca.vertcat(p[0] * fm, p[1] * fk, p[2] * fi)
-            A, B, C, D = closed_loop_function(structure)(gains, plant_i, loop)
-            t = ca.DM(scaling)
-            A_b = A * ca.mtimes(ca.DM(1 / scaling), ca.transpose(t))
-            B_b = B * ca.repmat(ca.DM(1 / scaling), 1, 2)
-            C_b = C[0:2, :] * ca.repmat(ca.transpose(t), 2, 1)
-            D_b = D[0:2, :]
-            Phi, Gu, Gs = foh_matrices(A_b, B_b, dt, squarings)
-            X = ca.SX.zeros(A.shape[0], len(SCENARIO_ORDER))
-            outputs = {}
-            for k in range(n_steps + 1):
-                Uk = ca.DM(inputs[k])
-                if k in samples or k == 0:
-                    Y = ca.mtimes(C_b, X) + ca.mtimes(D_b, Uk)  # rows gap, coil; columns scenarios
-                    outputs[k] = Y
-                if k < n_steps:
-                    slope = ca.DM((inputs[k + 1] - inputs[k]) / dt)
-                    X = ca.mtimes(Phi, X) + ca.mtimes(Gu, Uk) + ca.mtimes(Gs, slope)
-            for k, Y in outputs.items():
-                if k == 0:
-                    continue
-                cols = {s: Y[:, j] for j, s in enumerate(SCENARIO_ORDER)}
-                cols["combined"] = Y[:, 0] + Y[:, 1] + Y[:, 2]
-                for s, y in cols.items():
-                    if coil_limit > 0:
-                        add(f"peak coil current, {s}", y[1] / coil_limit, -1.0, 1.0, coil_limit)
-                    if gap_bounds[s] > 0:
-                        add(f"peak gap error, {s}", y[0] / gap_bounds[s], -1.0, 1.0, gap_bounds[s])
-                if objective_name == "peak_gap_gust":
-                    peak_rows.append(cols["gust"][0])
-                elif objective_name == "peak_coil_combined":
-                    peak_rows.append(cols["combined"][1])
-                if objective_name == "ise_gust" and i == 0:
-                    ise_terms.append(cols["gust"][0])
-            # Robustness rows on the frequency grid (the loop broken at the magnet's ampere-turns).
-            AL, _, _, DL = loop_gain_function(structure)(gains, plant_i, loop)
-            d_loop = -DL[0, 2]
-            cl_coeffs = characteristic_coefficients(A_b, freq_scale)
-            ol_coeffs = characteristic_coefficients(AL, freq_scale)
-            s2, margin_rows, margin_need = [], [], []
-            for w in omega:
-                re_c, im_c = polynomial_at_jw(cl_coeffs, w / freq_scale)
-                re_o, im_o = polynomial_at_jw(ol_coeffs, w / freq_scale)
-                den_o = re_o**2 + im_o**2
-                # 1 + L = (1 + D) Dcl / Dol, as real and imaginary parts.
-                q_re = (1 + d_loop) * (re_c * re_o + im_c * im_o) / den_o
-                q_im = (1 + d_loop) * (im_c * re_o - re_c * im_o) / den_o
-                one_plus_l_sq = q_re**2 + q_im**2
-                s2.append(1.0 / one_plus_l_sq)
-                need = 0.0
-                if lim.phase_margin > 0:
-                    need = max(need, 2 * math.sin(lim.phase_margin / 2))
-                if lim.delay_margin > 0:
-                    need = max(need, 2 * math.sin(min(math.pi, lim.delay_margin * w) / 2))
-                if need > 0:
-                    # At a gain crossover (|L| = 1), |1 + L| = 2 sin(PM/2): requiring |1 + L| >= 2 sin(margin/2)
-                    # there is exact. The (|L|^2 - 1)^2 term switches the row off away from crossovers,
-                    # smoothly, so the rows need not follow the crossovers as the gains move.
-                    l_sq = (q_re - 1) ** 2 + q_im**2
-                    margin_rows.append(one_plus_l_sq + 4.0 * (l_sq - 1.0) ** 2)
-                    margin_need.append(need**2)
-            if lim.max_sensitivity > 0:
-                add(f"sensitivity rows, model {i}", ca.vertcat(*s2) / lim.max_sensitivity**2, -np.inf, 1.0)
-            if margin_rows:
-                add(f"margin rows, model {i}", ca.vertcat(*margin_rows) / ca.DM(margin_need), 1.0, np.inf)
-            shift = alpha if objective_name == "max_decay_rate" else lim.decay_rate_min
-            shifted = characteristic_coefficients(A_b + shift * ca.SX.eye(A.shape[0]), freq_scale)
-            add(f"stability (Routh), model {i}", ca.vertcat(*routh_first_column(shifted)), 1e-10, np.inf)
-        # Reference magnitude of the objective: its value at the closed form.
-        if objective_name.startswith("peak"):
-            probe = ca.Function("probe", [z, p], [ca.vertcat(*peak_rows)])
-            ref = float(np.max(np.abs(np.array(probe(np.zeros(z.numel()), self._parameters(self.model.plant, nominal_ref))))))
-            ref = max(ref, 1e-12)  # guard the scaling against a zero peak
-            e = ca.vertcat(*peak_rows) / ref
-            add("objective epigraph", ca.vertcat(e - t_epi, -e - t_epi), -np.inf, 0.0)
-            self._objective_scale = ref
-            objective = t_epi
-        elif objective_name == "ise_gust":
-            e = ca.vertcat(*ise_terms)
-            probe = ca.Function("probe", [z, p], [ca.sumsqr(e)])
-            ref = float(probe(np.zeros(z.numel()), self._parameters(self.model.plant, nominal_ref)))
-            self._objective_scale = ref * dt * stride
-            objective = ca.sumsqr(e) / ref
+            self._build_closed_form(z, p, gains)
         else:
-            self._objective_scale = 1.0
-            objective = -alpha / freq_scale
-        return x, objective
+            self._build_tuning(z, p, gains)
+
+    def _ipopt_options(self, warm: bool) -> dict:
+        options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                   "ipopt.max_iter": self.spec.max_iterations, "ipopt.mu_strategy": "adaptive",
+                   "ipopt.tol": 1e-12 if self.closed_form else 1e-7,
+                   "ipopt.acceptable_tol": 1e-10 if self.closed_form else 1e-6}
+        if not self.closed_form and self.spec.hessian == "limited-memory":
+            options["ipopt.hessian_approximation"] = "limited-memory"
+        if warm:
+            # Warm starts need the duals and small bound pushes, or IPOPT re-centres the point (numerics notes).
+            options.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
+                            "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                            "ipopt.mu_init": 1e-4})
+        return options
+
+    def _build_closed_form(self, z, p, gains) -> None:
+        """The worksheet's spec as equality constraints: its only solution is the closed form."""
+        m, kz, kic = p[0], p[1], p[2]
+        w_cl = ca.SX.sym("w_cl")
+        ideal = LoopStructure(stiffness_on_gap=self.model.structure.stiffness_on_gap,
+                              disturbance_over_D=self.model.structure.disturbance_over_D)
+        A = closed_loop_function(ideal)(gains, ca.vertcat(m, kz, kic), ca.DM.zeros(3))[0]
+        zeta = self.problem.spec.damping
+        wol = ca.sqrt(kz / m)
+        scale = self.problem.spec.bandwidth
+        got = characteristic_coefficients(A, scale)
+        want = [1, (wol + 2 * zeta * w_cl) / scale, (w_cl**2 + 2 * zeta * w_cl * wol) / scale**2, wol * w_cl**2 / scale**3]
+        # The target's factor (s + wOL) is the cancellation; Routh rows keep the solve on the stable
+        # root (the equations also admit non-physical roots).
+        routh = routh_first_column(got)
+        g = ca.vertcat(*[got[k] - want[k] for k in (1, 2, 3)], *routh)
+        self._lbg = np.array([0.0] * 3 + [1e-10] * len(routh))
+        self._ubg = np.array([0.0] * 3 + [np.inf] * len(routh))
+        x = ca.vertcat(z, w_cl)
+        self._x = x
+        # A feasibility problem: the spec's equations fix the gains.
+        nlp = {"x": x, "p": p, "f": ca.SX(0), "g": g}
+        self._solver_cold = ca.nlpsol("tune_cold", "ipopt", nlp, self._ipopt_options(False))
+        self._solver_warm = ca.nlpsol("tune_warm", "ipopt", nlp, self._ipopt_options(True))
+        n = x.numel()
+        self._lbx, self._ubx = np.full(n, -3.0), np.full(n, 3.0)
+        self._lbx[-1] = self._ubx[-1] = self.problem.spec.bandwidth  # the spec fixes the bandwidth
+        self._objective_scale = 1.0
+
+    def _build_tuning(self, z, p, gains) -> None:
+        objective = self.spec.objective
+        parts = [z]
+        t_epi = alpha = None
+        if objective.startswith("peak"):
+            t_epi = ca.SX.sym("t")
+            parts.append(t_epi)
+        if objective == "max_decay_rate":
+            alpha = ca.SX.sym("alpha")
+            parts.append(alpha)
+        x = ca.vertcat(*parts)
+        self._x = x
+        nominal_ref = self._reference(self.model.plant)
+        reference_A = self.model.closed_loop(nominal_ref.vector).A
+        shift = alpha * self.problem.spec.bandwidth if alpha is not None else self.limits.decay_rate_min
+        self._rows = build_candidate_rows(x, gains, p, self.problem, self.model.structure, self.scenarios, self.limits,
+                                          self.spec, reference_A, shift, t_epi is not None)
+        n = x.numel()
+        # Each gain (and wz) within a factor gain_range of the closed form: IPOPT's trial points stay
+        # where the responses are finite, and a bound that binds is reported as an active limit.
+        span = math.log(self.spec.gain_range)
+        self._lbx, self._ubx = np.full(n, -span), np.full(n, span)
+        if t_epi is not None:
+            self._lbx[self._n_gain_vars], self._ubx[self._n_gain_vars] = 0.0, 1e3
+        if alpha is not None:
+            self._lbx[-1], self._ubx[-1] = 0.0, 100.0  # decay rate in units of the spec's bandwidth
+        # Objective magnitude at the closed form, nominal plant: the objective is O(1) at the start.
+        params = self._parameters(self.model.plant, nominal_ref)
+        rows0, ise0 = self._rows.function(np.zeros(n), params, [1.0, 1.0, 1.0])
+        if t_epi is not None:
+            values = np.abs(np.array(rows0).ravel()[self._rows.kinds == EPIGRAPH])
+            self._objective_scale = float(np.max(values))
+        elif objective == "ise_gust":
+            self._objective_scale = float(ise0)
+        else:
+            self._objective_scale = self.problem.spec.bandwidth
+        if not (math.isfinite(self._objective_scale) and self._objective_scale > 0):
+            raise DesignFailure(f"the objective {objective!r} is zero or undefined at the closed form, so it cannot be scaled")
+
+    def _solver_for(self, selection: dict[int, np.ndarray], warm: bool):
+        """IPOPT on the selected rows of each model (cached per selection); the SX rows are reused as they are."""
+        key = (tuple((i, idx.tobytes()) for i, idx in sorted(selection.items())), warm)
+        if key in self._solvers:
+            return self._solvers[key]
+        X = ca.MX.sym("x", self._x.numel())
+        P = ca.MX.sym("p", 10)
+        kinds = self._rows.kinds
+        g, lbg, ubg = [], [], []
+        layout = []  # (model, row, sign) of every NLP row: carries multipliers from one selection to the next
+        t_index = self._n_gain_vars
+        for i, idx in sorted(selection.items()):
+            if len(idx) == 0:
+                continue
+            factors = ca.DM(self.all_factors[i])
+            if np.all(kinds[idx] == ROUTH):
+                # Nothing of this model is near a limit but its stability: skip its responses.
+                g.append(self._rows.stability(X, P, factors))
+                lbg.append(np.full(g[-1].numel(), 1e-10)), ubg.append(np.full(g[-1].numel(), np.inf))
+                layout += [(i, int(k), 1) for k in np.nonzero(kinds == ROUTH)[0]]
+                continue
+            rows = self._rows.function(X, P, factors)[0]
+            for kind in (PEAK, CEILING, FLOOR, ROUTH, EPIGRAPH):
+                chosen = idx[kinds[idx] == kind]
+                if len(chosen) == 0:
+                    continue
+                r = rows[chosen.tolist()]
+                bound = self._bounds(chosen)
+                layout += [(i, int(k), 1) for k in chosen]
+                if kind == EPIGRAPH:
+                    layout += [(i, int(k), -1) for k in chosen]
+                if kind == PEAK:
+                    g.append(r), lbg.append(-bound), ubg.append(bound)
+                elif kind == CEILING:
+                    g.append(r), lbg.append(np.full(len(chosen), -np.inf)), ubg.append(bound)
+                elif kind == FLOOR:
+                    g.append(r), lbg.append(1.0 / bound), ubg.append(np.full(len(chosen), np.inf))
+                elif kind == ROUTH:
+                    g.append(r), lbg.append(np.full(len(chosen), 1e-10)), ubg.append(np.full(len(chosen), np.inf))
+                else:
+                    e = r / self._objective_scale
+                    g.append(ca.vertcat(e - X[t_index], -e - X[t_index]))
+                    lbg.append(np.full(2 * len(chosen), -np.inf)), ubg.append(np.zeros(2 * len(chosen)))
+        objective = self.spec.objective
+        if objective.startswith("peak"):
+            f = X[t_index]
+        elif objective == "ise_gust":
+            f = self._rows.function(X, P, ca.DM(self.all_factors[0]))[1] / self._objective_scale
+        else:
+            f = -X[-1]
+        nlp = {"x": X, "p": P, "f": f, "g": ca.vertcat(*g)}
+        solver = (ca.nlpsol("tune", "ipopt", nlp, self._ipopt_options(warm)), np.concatenate(lbg), np.concatenate(ubg), layout)
+        if len(self._solvers) > 16:  # a long active-set history: keep memory bounded
+            self._solvers.clear()
+        self._solvers[key] = solver
+        return solver
+
+    def _bounds(self, rows: np.ndarray) -> np.ndarray:
+        """Normalised bound of each row: 1, or tighter where the independent check found the samples optimistic."""
+        out = np.ones(len(rows))
+        for group in self._rows.groups:
+            factor = self._tightening.get(group.name, 1.0)
+            if factor != 1.0:
+                out[(rows >= group.start) & (rows < group.stop)] = factor
+        return out
+
+    # ------------------------------------------------------------------ the active set
+    def _all_rows(self, x, params) -> np.ndarray:
+        """Every candidate row of every model at ``x``: shape (models, rows)."""
+        return np.array([np.array(self._rows.function(x, params, list(f))[0]).ravel() for f in self.all_factors])
+
+    def _closeness(self, values: np.ndarray, x) -> np.ndarray:
+        """How near each row is to its (tightened) bound: 1 on the bound, > 1 violated."""
+        kinds = self._rows.kinds
+        bound = self._bounds(np.arange(self._rows.n_rows))
+        c = np.zeros_like(values)
+        peak, ceiling, floor, epi, routh = (kinds == k for k in (PEAK, CEILING, FLOOR, EPIGRAPH, ROUTH))
+        c[:, peak] = np.abs(values[:, peak]) / bound[peak]
+        c[:, ceiling] = values[:, ceiling] / bound[ceiling]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c[:, floor] = np.where(values[:, floor] > 0, (1.0 / bound[floor]) / values[:, floor], np.inf)
+        if epi.any():
+            t = x[self._n_gain_vars] * self._objective_scale
+            c[:, epi] = np.abs(values[:, epi]) / max(t, 1e-300)
+        c[:, routh] = np.where(values[:, routh] > 1e-10, 0.0, np.inf)
+        return c
+
+    def _select(self, closeness: np.ndarray, near: float = 0.4, keep: dict | None = None) -> dict[int, np.ndarray]:
+        """Rows at local maxima of their limit with closeness >= ``near``, each limit's largest row, their
+        neighbours, and the Routh rows."""
+        selection = {}
+        for i in range(closeness.shape[0]):
+            chosen = set() if keep is None else set(keep.get(i, np.array([], dtype=int)).tolist())
+            for group in self._rows.groups:
+                c = closeness[i, group.start:group.stop]
+                if group.kind == ROUTH:
+                    chosen.update(range(group.start, group.stop))
+                    continue
+                finite = np.where(np.isfinite(c), c, 1e300)
+                left = np.concatenate([[-np.inf], finite[:-1]])
+                right = np.concatenate([finite[1:], [-np.inf]])
+                peaks = np.nonzero((finite >= left) & (finite >= right) & (finite >= near))[0]
+                # The largest sample of every limit always: without it the first solve ran to where
+                # an unselected row was violated tenfold, and the active set took twice the rounds.
+                for k in np.append(peaks, int(np.argmax(finite))):
+                    chosen.update(range(group.start + max(k - 1, 0), group.start + min(k + 2, len(c))))
+            selection[i] = np.array(sorted(chosen), dtype=int)
+        return selection
 
     # ------------------------------------------------------------------ solving
     def _parameters(self, plant: OperatingPoint, ref: Gains) -> list[float]:
@@ -323,64 +347,152 @@ class Tuner:
         except DesignFailure as exc:
             return self._failure(TuneStatus.FAILED, f"no closed-form reference: {exc}", plant)
         params = self._parameters(plant, ref)
-        messages = []
+        if self.closed_form:
+            return self._solve_closed_form(plant, ref, params, warm_start)
         result = None
-        starts = self._starts(warm_start)
-        for attempt, (x0, duals) in enumerate(starts):
-            for rounds in range(4):
-                lbg, ubg = self._lbg, self._ubg
-                x0 = self._feasible_epigraph(x0, params)
-                solver = self._solver_warm if duals is not None else self._solver_cold
-                kwargs = dict(x0=x0, p=params, lbx=self._lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
-                if duals is not None and len(duals["lam_g"]) != len(lbg):
-                    duals = None  # the NLP was rebuilt with more rows: the old multipliers do not fit
-                    solver = self._solver_cold
-                if duals is not None:
-                    kwargs.update(lam_x0=duals["lam_x"], lam_g0=duals["lam_g"])
-                t0 = time.perf_counter()
-                sol = solver(**kwargs)
-                elapsed = time.perf_counter() - t0
-                stats = solver.stats()
-                status = stats["return_status"]
-                x_opt = np.array(sol["x"]).ravel()
-                gains = np.array(self._gains_fn(x_opt[: self._n_gain_vars], params)).ravel()
-                solver_info = {"iterations": int(stats.get("iter_count", -1)), "return_status": status,
-                               "solve_time_s": elapsed, "build_time_s": self.build_time_s, "start": attempt, "round": rounds}
-                candidate = self._verify(gains, plant, ref, x_opt, params, sol, solver_info, messages)
+        self._tightening = dict(warm_start.get("tightening", {})) if warm_start else {}
+        for attempt, (x0, duals, selection) in enumerate(self._starts(params, warm_start)):
+            for tighten in range(3):
+                candidate = self._solve_active_set(x0, duals, selection, plant, ref, params, attempt)
                 result = self._better(result, candidate)
-                if candidate.status is not TuneStatus.NOT_VERIFIED:
+                if candidate.status is not TuneStatus.NOT_VERIFIED or not self._tighten(candidate):
                     break
-                # The check found a violation the NLP's rows missed (a model or a sample between
-                # samples); they were added and the NLP rebuilt: re-solve from this point.
-                x0, duals = x_opt, None
+                # The check found a limit the samples under-read: tightened, re-solve from here.
+                x0, duals, selection = np.array(candidate.warm_start["x"]), None, None
+            if result is not None and result.ok and self.spec.starts == 1:
+                break
         return result
 
-    def _starts(self, warm_start):
-        n = self._x.numel()
+    def _solve_closed_form(self, plant, ref, params, warm_start) -> TuneResult:
         if warm_start is not None:
-            return [(np.asarray(warm_start["x"], dtype=float), warm_start)]
-        if self.closed_form:
+            x0, solver = np.asarray(warm_start["x"], dtype=float), self._solver_warm
+            extra = {"lam_x0": warm_start["lam_x"], "lam_g0": warm_start["lam_g"]}
+        else:
             # Deliberately not the answer: the closed-form check must find the closed form, not start on it.
-            x0 = np.zeros(n)
+            x0 = np.zeros(self._x.numel())
             x0[: self._n_gain_vars] = [0.25, -0.2, 0.3][: self._n_gain_vars]
             x0[-1] = self.problem.spec.bandwidth
-            return [(x0, None)]
-        rng = np.random.default_rng(7)
-        starts = [(np.zeros(n), None)]
-        for _ in range(self.spec.starts - 1):
-            x0 = np.zeros(n)
-            x0[: self._n_gain_vars] = rng.uniform(-0.5, 0.5, self._n_gain_vars)
-            starts.append((x0, None))
-        return starts
+            solver, extra = self._solver_cold, {}
+        t0 = time.perf_counter()
+        sol = solver(x0=x0, p=params, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg, **extra)
+        elapsed = time.perf_counter() - t0
+        stats = solver.stats()
+        info = {"iterations": int(stats.get("iter_count", -1)), "return_status": stats["return_status"],
+                "solve_time_s": elapsed, "build_time_s": self.build_time_s}
+        x_opt = np.array(sol["x"]).ravel()
+        warm = {"x": x_opt.tolist(), "lam_x": np.array(sol["lam_x"]).ravel().tolist(),
+                "lam_g": np.array(sol["lam_g"]).ravel().tolist()}
+        return self._verify(x_opt, plant, ref, params, info, warm, float(sol["f"]))
 
-    def _feasible_epigraph(self, x0, params):
+    def _starts(self, params, warm_start):
+        """(x0, duals, selection) to start from: the warm start, or the best points of a screening design."""
+        if warm_start is not None and "selection" in warm_start:
+            selection = {int(i): np.array(v, dtype=int) for i, v in warm_start["selection"].items()}
+            return [(np.asarray(warm_start["x"], dtype=float), warm_start, selection)]
+        if warm_start is not None:
+            return [(np.asarray(warm_start["x"], dtype=float), None, None)]
+        return [(x0, None, None) for x0 in self._screen(params, self.spec.starts)]
+
+    def _screen(self, params, count: int) -> list[np.ndarray]:
+        """The ``count`` best points of a small grid around the closed form, by worst violation and then objective.
+
+        Starting IPOPT where the closed form breaks several limits at once often
+        ended in local infeasibility; one evaluation of all rows per grid point is cheap.
+        """
+        axes = [np.array([-0.5, 0.0, 0.5])] * (self._n_gain_vars - 2) + [np.array([-0.5, 0.5, 1.5]), np.array([-1.0, -0.5, 0.0])]
+        axes[0] = np.array([-0.5, 0.0, 0.5])
+        scored = []
+        for point in np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T:
+            x = self._initial_x(point)
+            values = self._all_rows(x, params)
+            x = self._feasible_epigraph(x, values)
+            c = self._closeness(values, x)
+            violation = float(np.max(c[:, self._rows.kinds != EPIGRAPH]))
+            scored.append((max(violation, 1.0), self._objective_estimate(x, values), x))
+        scored.sort(key=lambda s: (s[0], s[1]))
+        return [s[2] for s in scored[:count]]
+
+    def _initial_x(self, gain_point) -> np.ndarray:
+        x = np.zeros(self._x.numel())
+        x[: self._n_gain_vars] = gain_point
+        return x
+
+    def _objective_estimate(self, x, values) -> float:
+        if self.spec.objective.startswith("peak"):
+            return float(x[self._n_gain_vars])
+        if self.spec.objective == "max_decay_rate":
+            return 0.0
+        return float(np.sum(values[0, self._rows.kinds == PEAK] ** 2))  # a rough proxy; ties only
+
+    def _feasible_epigraph(self, x, values) -> np.ndarray:
         """Start the epigraph variable at the current peak so IPOPT starts on its feasible side."""
-        x0 = np.array(x0, dtype=float)
-        if not self.closed_form and self.spec.objective.startswith("peak"):
-            g = np.array(self._g_fn(np.concatenate([x0[:-1], [0.0]]), params)).ravel()
-            (start, stop, _), = self._groups["objective epigraph"]
-            x0[-1] = max(1e-3, float(np.max(g[start:stop])) * 1.01)
-        return x0
+        x = np.array(x, dtype=float)
+        if self.spec.objective.startswith("peak"):
+            peak = float(np.max(np.abs(values[:, self._rows.kinds == EPIGRAPH])))
+            x[self._n_gain_vars] = max(1e-3, 1.01 * peak / self._objective_scale)
+        return x
+
+    def _solve_active_set(self, x0, duals, selection, plant, ref, params, attempt) -> TuneResult:
+        """Solve on the near-active rows, add any row found violated on the full set, repeat; then verify."""
+        values = self._all_rows(x0, params)
+        x0 = self._feasible_epigraph(x0, values)
+        if selection is None:
+            selection = self._select(self._closeness(values, x0))
+        total_time, total_iterations = 0.0, 0
+        status, x_opt, sol, rounds = "not solved", x0, None, 0
+        for rounds in range(1, self.spec.rounds + 1):
+            solver, lbg, ubg, layout = self._solver_for(selection, warm=duals is not None)
+            kwargs = dict(x0=x0, p=params, lbx=self._lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
+            if duals is not None:
+                # Rows kept from the previous selection keep their multipliers; new rows start at 0.
+                previous = dict(zip(map(tuple, duals["layout"]), duals["lam_g"])) if "layout" in duals else {}
+                kwargs.update(lam_x0=duals["lam_x"], lam_g0=[previous.get(entry, 0.0) for entry in layout])
+            t0 = time.perf_counter()
+            sol = solver(**kwargs)
+            total_time += time.perf_counter() - t0
+            stats = solver.stats()
+            status = stats["return_status"]
+            total_iterations += int(stats.get("iter_count", 0))
+            x_opt = np.array(sol["x"]).ravel()
+            if status not in _IPOPT_DONE:
+                break
+            values = self._all_rows(x_opt, params)
+            closeness = self._closeness(values, x_opt)
+            missed = np.any(closeness > 1.0 + 1e-6, axis=1)
+            if not missed.any():
+                break
+            # Rows the NLP did not carry are violated: add them (and what is near its limit now), re-solve
+            # warm from here, with the multipliers of the rows kept.
+            selection = self._select(closeness, keep=selection)
+            x0 = x_opt
+            duals = {"lam_x": np.array(sol["lam_x"]).ravel().tolist(), "lam_g": np.array(sol["lam_g"]).ravel().tolist(),
+                     "layout": layout}
+        else:
+            status = "Active_Set_Did_Not_Settle"
+        n_rows = int(sum(len(v) for v in selection.values()))
+        info = {"iterations": total_iterations, "return_status": status, "solve_time_s": total_time,
+                "build_time_s": self.build_time_s, "start": attempt, "rounds": rounds, "rows": n_rows,
+                "candidate_rows": int(self._rows.n_rows * len(self.all_factors))}
+        warm = {"x": x_opt.tolist(), "selection": {str(i): v.tolist() for i, v in selection.items()},
+                "tightening": dict(self._tightening)}
+        if sol is not None:
+            warm.update(lam_x=np.array(sol["lam_x"]).ravel().tolist(), lam_g=np.array(sol["lam_g"]).ravel().tolist(),
+                        layout=[list(entry) for entry in layout])
+        objective_nlp = float(sol["f"]) * self._objective_scale if sol is not None else None
+        return self._verify(x_opt, plant, ref, params, info, warm, objective_nlp, values)
+
+    def _tighten(self, result: TuneResult) -> bool:
+        """Tighten the sampled rows of each limit the check found violated (by the ratio check/NLP); False if none."""
+        changed = False
+        for c in result.violated:
+            nlp, value = c.get("nlp_value"), c["value"]
+            if nlp is None or not value or c["name"] not in {g.name for g in self._rows.groups}:
+                continue
+            ratio = (nlp / value) if c["sense"] == "upper" else (value / nlp)
+            if 0 < ratio < 1:
+                self._tightening[c["name"]] = self._tightening.get(c["name"], 1.0) * ratio * (1 - 0.2 * self.spec.verify_tolerance)
+                changed = True
+        return changed
 
     def _better(self, a: TuneResult | None, b: TuneResult) -> TuneResult:
         if a is None:
@@ -392,50 +504,67 @@ class Tuner:
     def _failure(self, status, message, plant) -> TuneResult:
         return TuneResult(status, None, None, [], {}, {"return_status": message}, {}, [], None, (message,))
 
-    def _verify(self, gains_vector, plant, ref, x_opt, params, sol, solver_info, messages) -> TuneResult:
+    def _verify(self, x_opt, plant, ref, params, solver_info, warm, objective_nlp, values=None) -> TuneResult:
         """Independent re-evaluation at every model; decides the status."""
         status_text = solver_info["return_status"]
-        gains = Gains(*map(float, gains_vector))
+        gains = Gains(*map(float, np.array(self._gains_fn(x_opt[: self._n_gain_vars], params)).ravel()))
         analytic = ref.to_dict(math.sqrt(plant.stiffness / plant.mass))
-        warm = {"x": x_opt.tolist(), "lam_x": np.array(sol["lam_x"]).ravel().tolist(), "lam_g": np.array(sol["lam_g"]).ravel().tolist()}
-        g_values = np.array(self._g_fn(x_opt, params)).ravel()
-        constraints, robust_worst, models = self._evaluate_constraints(gains, plant, g_values)
+        constraints, robust_worst, models = self._evaluate_constraints(gains, plant, values)
+        if not self.closed_form:
+            constraints += self._range_rows(x_opt, gains, ref)
         violated = [c for c in constraints if not c["satisfied"]]
-        if status_text in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        if status_text in _IPOPT_DONE:
             status = TuneStatus.OPTIMAL if not violated else TuneStatus.NOT_VERIFIED
-            if violated:
-                self._add_violating_samples_and_models(violated)
-        elif status_text in ("Infeasible_Problem_Detected", "Restoration_Failed", "Converged_To_Local_Infeasibility"):
+        elif status_text in _IPOPT_INFEASIBLE:
             status = TuneStatus.INFEASIBLE
         elif status_text == "Maximum_Iterations_Exceeded":
             status = TuneStatus.ITERATION_LIMIT
         else:
             status = TuneStatus.FAILED
-        objective = float(sol["f"]) * self._objective_scale if not self.closed_form else 0.0
-        if not self.closed_form and self.spec.objective == "max_decay_rate":
-            objective = float(x_opt[-1])
-        return TuneResult(status, gains, objective, constraints, robust_worst, solver_info, analytic, models, warm, tuple(messages))
+        objective = self._independent_objective(models) if not self.closed_form else 0.0
+        solver_info = dict(solver_info, objective_nlp=objective_nlp)
+        messages = ()
+        if self._tightening:
+            messages = tuple(f"rows of {name!r} tightened to {factor:.4g} of the limit: the independent check read them higher"
+                             for name, factor in self._tightening.items())
+        return TuneResult(status, gains, objective, constraints, robust_worst, solver_info, analytic, models, warm, messages)
 
-    def _add_violating_samples_and_models(self, violated):
-        """Add what the NLP missed (a model of the set, or a peak between samples) and rebuild."""
-        added = False
-        for c in violated:
-            factors = self.all_factors[c["model"]]
-            if factors not in self.factors:
-                self.factors.append(factors)
-                added = True
+    def _range_rows(self, x_opt, gains: Gains, ref: Gains) -> list[dict]:
+        """The decision variables' box (tune.gain_range around the closed form), listed where it binds."""
+        names = ("Ka", "Kv", "Ki", "Kf") if self._n_gain_vars == 4 else ("omega_z", "Ki", "Kf")
+        span = math.log(self.spec.gain_range)
+        rows = []
+        for k, name in enumerate(names):
+            if abs(abs(x_opt[k]) - span) > 1e-6 * span:
                 continue
-            t = c.get("time")
-            if t is not None and not self.closed_form:
-                k = int(round(t / self._dt))
-                for kk in (k - 1, k, k + 1):
-                    if 0 < kk <= self._n_steps and kk not in self._samples:
-                        self.extra_samples.add(kk)
-                        added = True
-        if added:
-            self._build()
+            tuned = gains.omega_z if name == "omega_z" else getattr(gains, name)
+            closed = ref.omega_z if name == "omega_z" else getattr(ref, name)
+            upper = x_opt[k] > 0
+            rows.append({"name": f"{name} within tune.gain_range of the closed form", "value": float(tuned),
+                         "bound": float(closed * (self.spec.gain_range if upper else 1 / self.spec.gain_range)),
+                         "sense": "upper" if upper else "lower", "model": 0, "active": True, "satisfied": True,
+                         "nlp_value": float(tuned), "time": None})
+        return rows
 
-    def _evaluate_constraints(self, gains: Gains, plant: OperatingPoint, g_values):
+    def check(self, gains, plant: OperatingPoint | None = None) -> list[dict]:
+        """Every limit of the problem evaluated independently for any gains (e.g. the closed form's), worst model."""
+        plant = plant or self.model.plant
+        gains = gains if isinstance(gains, Gains) else Gains(*map(float, gains))
+        return self._evaluate_constraints(gains, plant, None)[0]
+
+    def _independent_objective(self, models) -> float | None:
+        """The objective from the independent check (worst over the models for peaks), not the NLP's samples."""
+        objective = self.spec.objective
+        key = {"peak_gap_gust": "peak_gap_error_gust", "peak_coil_combined": "peak_coil_current_combined"}.get(objective)
+        if key is not None:
+            values = [m[key] for m in models if key in m]
+            return max(values) if len(values) == len(models) else None
+        if objective == "max_decay_rate":
+            rates = [m.get("decay_rate") for m in models]
+            return min(rates) if all(r is not None for r in rates) else None
+        return models[0].get("ise_gust")
+
+    def _evaluate_constraints(self, gains: Gains, plant: OperatingPoint, row_values):
         """Every limit re-evaluated exactly (full horizons, exact margins) at every model; worst case reported."""
         lim, tol = self.limits, self.spec.verify_tolerance
         out, worst, models = [], {}, []
@@ -457,6 +586,8 @@ class Tuner:
             for s, met in ev.metrics.items():
                 entry[f"peak_gap_error_{s}"] = met["peak_gap_error"]
                 entry[f"peak_coil_current_{s}"] = met["peak_coil_current"]
+            if self.spec.objective == "ise_gust" and i == 0:
+                entry["ise_gust"] = _ise_of_step(system, 0, self.problem.scenarios.gust.force)
             if not self.closed_form:
                 rob = robustness(model_i.loop_gain(gains.vector, op))
                 entry["robustness"] = rob.to_dict()
@@ -502,18 +633,29 @@ class Tuner:
             satisfied = value <= bound * (1 + tol) if sense == "upper" else value >= bound * (1 - tol)
             active = abs(value - bound) <= tol * abs(bound)
             out.append({"name": name, "value": float(value), "bound": float(bound), "sense": sense, "model": i,
-                        "active": bool(active), "satisfied": bool(satisfied), "nlp_value": self._nlp_value(name, g_values),
+                        "active": bool(active), "satisfied": bool(satisfied), "nlp_value": self._nlp_value(name, row_values),
                         "time": t})
         robust = {k: (max(v) if k in ("Ms", "gain_margin_lower") else min(v)) for k, v in worst.items()}
         return out, robust, models
 
-    def _nlp_value(self, name: str, g_values) -> float | None:
-        """The NLP's own (sampled) value of a time-domain limit, worst over its rows, in SI."""
-        groups = self._groups.get(name)
+    def _nlp_value(self, name: str, row_values) -> float | None:
+        """The NLP's own (sampled) value of a time-domain limit, worst over the models, in SI."""
+        if row_values is None or self.closed_form:
+            return None
+        groups = [g for g in self._rows.groups if g.name == name and g.kind == PEAK]
         if not groups:
             return None
-        values = [np.max(np.abs(g_values[a:b])) * scale for a, b, scale in groups if b > a]
-        return float(max(values)) if values else None
+        return float(max(np.max(np.abs(row_values[:, g.start:g.stop])) * g.scale for g in groups))
+
+
+def _ise_of_step(system, input_index: int, size: float) -> float:
+    """Exact integral of the squared gap error after a step input, by a Lyapunov equation (integral action: e -> 0)."""
+    import scipy.linalg
+
+    A, b, c = system.A, system.B[:, input_index] * size, system.C[0]
+    x_ss = -np.linalg.solve(A, b)
+    W = scipy.linalg.solve_continuous_lyapunov(A.T, -np.outer(c, c))
+    return float(x_ss @ W @ x_ss)
 
 
 @dataclass(frozen=True)

@@ -53,3 +53,22 @@ def scenario_rows(metrics: dict, show: Display) -> list[tuple[str, str]]:
             text += f"; gap error at end of descent {show.length(abs(m['gap_error_at_end_of_descent']))}"
         rows.append((name, text))
     return rows
+
+
+def limit_value(name: str, value: float, show: Display) -> str:
+    """A tuner limit's value (SI) in display units, chosen by what the limit measures."""
+    import math
+
+    if value is None:
+        return "n/a"
+    if name.startswith("peak coil current"):
+        return show.ampere_turns(value)
+    if name.startswith("peak gap error"):
+        return show.length(value)
+    if name == "phase margin":
+        return f"{math.degrees(value):.4g} deg"
+    if name == "delay margin":
+        return f"{1e3 * value:.4g} ms"
+    if name.startswith("Kf"):
+        return show.kf(value)
+    return f"{value:.5g}"

@@ -17,13 +17,18 @@ class TuneSpec:
     objective: str = key(str, "peak_gap_gust", choices=OBJECTIVES, doc="what the tuner minimizes (max_decay_rate maximizes)")
     parametrization: str = key(str, "double_zero", choices=("double_zero", "independent"),
                                doc="double_zero: Ka = 1/wz^2, Kv = 2/wz (the worksheet's structure); independent: Ka and Kv free")
+    gain_range: float = key(U.DIMENSIONLESS, 20.0, minimum=1.5, maximum=1000.0, example="20",
+                            doc="each tuned gain (and wz) stays within this factor of the closed form; a bound that binds is listed as active")
     starts: int = key(int, 1, minimum=1, maximum=20, doc="number of starts (the closed form first, then perturbed copies)")
     max_iterations: int = key(int, 300, minimum=1, maximum=100000, doc="IPOPT iteration limit per solve")
-    time_step: float = key(U.TIME, 1e-3, positive=True, example='"1 ms"', doc="step of the NLP's exact FOH time grid")
+    time_step: float = key(U.TIME, 1e-4, positive=True, example='"0.1 ms"', doc="first (finest) step of the NLP's exact FOH time grid")
+    segment_steps: int = key(int, 100, minimum=10, maximum=2000, doc="steps per segment of the time grid; each segment's step is segment_ratio times the previous one")
+    segment_ratio: int = key(int, 5, minimum=1, maximum=20, doc="growth of the step from one segment of the time grid to the next")
     window: float = key(U.TIME, 0.3, positive=True, example='"0.3 s"', doc="time window the NLP constrains; the check after the solve covers each full horizon")
-    peak_stride: int = key(int, 5, minimum=1, maximum=100, doc="constrain every n-th sample; violated samples are added back and the NLP re-solved")
+    rounds: int = key(int, 8, minimum=1, maximum=50, doc="active-set rounds per start: rows found violated after a solve are added and the NLP re-solved")
     frequencies: int = key(int, 160, minimum=20, maximum=2000, doc="points of the NLP's log frequency grid for Ms and margins")
-    hessian: str = key(str, "exact", choices=("exact", "limited-memory"), doc="IPOPT Hessian: exact (SX AD) or limited-memory quasi-Newton")
+    hessian: str = key(str, "limited-memory", choices=("exact", "limited-memory"),
+                       doc="IPOPT Hessian in tuning mode: limited-memory quasi-Newton (measured faster and more robust from cold starts here) or exact (AD)")
     verify_tolerance: float = key(float, 0.01, positive=True, maximum=0.5, doc="relative violation the independent check tolerates before a design is not reported optimal")
 
 

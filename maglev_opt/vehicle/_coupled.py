@@ -32,7 +32,7 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
     load_rows (n_dof x n_loads) map the external loads to generalized forces.
 
     States (q, q', controller states of each module). Inputs (loads..., g_1..g_n).
-    Outputs (q, gap_error_i, coil_i, q'').
+    Outputs (q, gap_error_i, coil_i, sc_i, q''): coil_i the control coil, sc_i the superconducting (integral) share.
     """
     n_c = structure.n_states - 2  # controller states: all but the module's own x, v
     n_loads = 2
@@ -52,7 +52,7 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
     W = ca.SX.sym("W", n_dof)  # algebraic: q'' (acceleration feedback closes a loop through it)
 
     generalized = ca.mtimes(L, loads)
-    ctrl_rates, gap_errors, coils = [], [], []
+    ctrl_rates, gap_errors, coils, scs = [], [], [], []
     for i in range(n_modules):
         x_i = ca.mtimes(J[i, :], q)
         v_i = ca.mtimes(J[i, :], dq)
@@ -68,12 +68,13 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
         generalized += J[i, :].T * force + T[i, :].T * passive
         gap_errors.append(g[i] - x_i)
         coils.append(y_i[OUT["coil_ampere_turns"]])
+        scs.append(y_i[OUT["sc_ampere_turns"]])
     residual = ca.mtimes(M, W) - generalized
     W_solved = -ca.solve(ca.jacobian(residual, W), ca.substitute(residual, W, ca.SX.zeros(n_dof)))
     X = ca.vertcat(q, dq, xc)
     U = ca.vertcat(loads, g)
     xdot = ca.substitute(ca.vertcat(dq, W, *ctrl_rates), W, W_solved)
-    out = ca.substitute(ca.vertcat(q, *gap_errors, *coils, W), W, W_solved)
+    out = ca.substitute(ca.vertcat(q, *gap_errors, *coils, *scs, W), W, W_solved)
     mats = [ca.jacobian(xdot, X), ca.jacobian(xdot, U), ca.jacobian(out, X), ca.jacobian(out, U)]
     mats = [ca.substitute(Mx, ca.vertcat(X, U), ca.SX.zeros(X.numel() + U.numel())) for Mx in mats]
     return ca.Function("coupled_vehicle", [gains, loop, magnet, M, J, T, L], mats,
@@ -92,5 +93,5 @@ def coupled_vehicle(structure: LoopStructure, gains, loop, magnet, mass_matrix, 
     states = dof_names + tuple(f"d{d}" for d in dof_names) + tuple(f"{s}_{i + 1}" for i in range(n_modules) for s in ctrl)
     inputs = load_names + tuple(f"g{i + 1}" for i in range(n_modules))
     outputs = (dof_names + tuple(f"gap_error_{i + 1}" for i in range(n_modules)) + tuple(f"coil_{i + 1}" for i in range(n_modules))
-               + tuple(f"dd{d}" for d in dof_names))
+               + tuple(f"sc_{i + 1}" for i in range(n_modules)) + tuple(f"dd{d}" for d in dof_names))
     return StateSpace(A, B, C, D, states, inputs, outputs)

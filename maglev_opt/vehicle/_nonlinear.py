@@ -1,4 +1,4 @@
-"""A design on the nonlinear magnet F = K I^2 / z^2 with a saturating control coil (scipy solve_ivp, crash as an event).
+"""A design on the nonlinear magnet F = K I^2 / z^2 with a saturating control coil (stiff solve_ivp, crash as an event, bounded cost).
 
 The controller is the one loop description evaluated on a unit mass with no
 magnet (see :mod:`._coupled`), so coil lag, sensor filter and delay carry over.
@@ -9,6 +9,7 @@ the problem's (m, Kz, KIc) at (z0, I0).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +23,10 @@ OUT = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 CONTACT = 0.01  # gap / z0 below which the magnet is taken to be on the rail
 NONLINEAR_UNITS = {"min_gap": "m", "min_gap_time": "s", "peak_coil_current": "A", "peak_gap_error": "m",
                    "final_gap_error": "m", "end_time": "s", "nominal_gap": "m", "coil_limit": "A"}
+
+
+class _BudgetExceeded(Exception):
+    """The evaluation or wall-clock budget of one nonlinear run ran out (recorded as a failure, never raised out)."""
 
 
 def controller_matrices(structure: LoopStructure, gains, loop) -> tuple[np.ndarray, ...]:
@@ -64,7 +69,7 @@ class NonlinearResult:
 
 def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingPoint, loop, scenario: Scenario,
                               coil_limit: float, *, max_step: float = 0.02, samples: int = 2000,
-                              max_calls: int = 300_000, method: str = "LSODA") -> NonlinearResult:
+                              max_calls: int = 200_000, wall_clock: float = 20.0, method: str = "LSODA") -> NonlinearResult:
     """Simulate the module loop on the nonlinear magnet from its equilibrium.
 
     Parameters
@@ -77,6 +82,13 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
         Piecewise-linear (Fd, g) inputs.
     coil_limit
         Control-coil ampere-turn limit; the coil's share saturates at +-coil_limit.
+    max_calls, wall_clock
+        Budget of right-hand-side evaluations and of wall-clock seconds. A run that
+        exceeds either stops there and is recorded as a failure (``failure``), with
+        the input segments completed before it: the study's run time stays bounded.
+    method
+        A stiff-capable solve_ivp method; it gets the Jacobian of the right-hand side
+        (the loop's fast coil, sensor and Pade poles make explicit steps tiny).
 
     Raises
     ------
@@ -91,13 +103,8 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     d_coil, d_sc = Dc[coil_row, 0], Dc[sc_row, 0]
     d = d_coil + d_sc
 
-    def solve_acceleration(X, u):
+    def acceleration(gap, coil0, sc0, Fd):
         """The algebraic loop m a = F(z, I(a)) - F0 + Fd, with I affine in a: a quadratic on the unsaturated branch."""
-        Fd, g = u
-        # Trial steps may overshoot contact; keep the force finite there so the contact event can locate it.
-        gap = max(z0 + g - X[0], 0.5 * CONTACT * z0)
-        base = Cc @ X + Dc[:, 1] * g
-        coil0, sc0 = base[coil_row], base[sc_row]
         I1 = I0 + coil0 + sc0
         alpha, beta, gamma = K * d * d / gap**2, 2 * K * I1 * d / gap**2 - m, K * I1**2 / gap**2 - F0 + Fd
         disc = beta * beta - 4 * alpha * gamma
@@ -105,7 +112,7 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
             a = 2 * gamma / (-beta + math.sqrt(disc))  # the root that continues the linearization
             coil = coil0 + d_coil * a
             if abs(coil) <= coil_limit:
-                return a, coil, gap
+                return a, coil
         # Saturated: the coil no longer depends on a; the superconductor's share may (it does not in practice).
         coil = math.copysign(coil_limit, coil0 + d_coil * (-gamma / beta if beta else 0.0))
         I2 = I0 + coil + sc0
@@ -114,24 +121,59 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
             if d_sc == 0:
                 break
             a = (K * (I2 + d_sc * a) ** 2 / gap**2 - F0 + Fd) / m
+        return a, coil
+
+    def arguments(X, u):
+        Fd, g = u
+        # Trial steps may overshoot contact; keep the force finite there so the contact event can locate it.
+        gap = max(z0 + g - X[0], 0.5 * CONTACT * z0)
+        return gap, Cc[coil_row] @ X + Dc[coil_row, 1] * g, Cc[sc_row] @ X + Dc[sc_row, 1] * g, Fd
+
+    def solve_acceleration(X, u):
+        gap, coil0, sc0, Fd = arguments(X, u)
+        a, coil = acceleration(gap, coil0, sc0, Fd)
         return a, coil, gap
 
     knots = np.asarray(scenario.times, dtype=float)
     values = np.asarray(scenario.values, dtype=float)
+    # The inputs are linear on each segment and the solver runs one segment at a time, so
+    # u(t) = u0 + (t - t0) du is exact there (np.interp on every call cost a third of the run time).
+    segment = {"t0": 0.0, "u0": values[0], "du": np.zeros(2)}
 
     def inputs(t):
-        # np.interp per column: Scenario.input_at builds arrays on every call, too slow inside the solver.
-        return np.interp(t, knots, values[:, 0]), np.interp(t, knots, values[:, 1])
+        u = segment["u0"] + (t - segment["t0"]) * segment["du"]
+        return float(u[0]), float(u[1])
 
     calls = [0]
+    deadline = time.monotonic() + wall_clock
 
-    def rhs(t, X):
+    def budget(t):
         calls[0] += 1
         if calls[0] > max_calls:
-            raise RuntimeError(f"nonlinear simulation of {scenario.name} did not finish in {max_calls} evaluations (t = {t:.6g} s)")
+            raise _BudgetExceeded(f"did not finish in {max_calls} right-hand-side evaluations (stopped at t = {t:.6g} s)")
+        if calls[0] % 256 == 0 and time.monotonic() > deadline:
+            raise _BudgetExceeded(f"did not finish in {wall_clock:g} s of wall-clock time (stopped at t = {t:.6g} s)")
+
+    def rhs(t, X):
+        budget(t)
         u = inputs(t)
         a, _, _ = solve_acceleration(X, u)
         return Ac @ X + Bc[:, 0] * a + Bc[:, 1] * u[1]
+
+    e0 = -np.eye(Ac.shape[0])[0]  # d gap / d X (the gap is z0 + g - x)
+    steps = (1e-7 * z0, 1e-7 * max(I0, 1.0), 1e-7 * max(I0, 1.0))
+
+    def jac(t, X):
+        # a depends on X only through the gap and the two currents the controller commands (each
+        # linear in X): central differences in those three scalars, chained through their rows.
+        args = list(arguments(X, inputs(t)))
+        grad = np.zeros_like(X)
+        for k, (h, row) in enumerate(zip(steps, (e0, Cc[coil_row], Cc[sc_row]))):
+            hi, lo = list(args), list(args)
+            hi[k] += h
+            lo[k] -= h
+            grad += (acceleration(*hi)[0] - acceleration(*lo)[0]) / (2 * h) * row
+        return Ac + np.outer(Bc[:, 0], grad)
 
     def contact(t, X):
         # Contact is gap <= 0; it is declared at 1 % of z0, where K I^2 / z^2 is already 10^4 F0 and
@@ -146,21 +188,27 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     X = np.zeros(Ac.shape[0])
     ts, Xs = [np.array([0.0])], [X[None, :]]
     crashed = dropped = False
-    failure = ""
+    failure, out_of_budget = "", False
     times = scenario.times
     for k in range(len(times) - 1):
         t0, t1 = times[k], times[k + 1]
+        segment.update(t0=t0, u0=values[k], du=(values[k + 1] - values[k]) / (t1 - t0))
         n_eval = max(10, int(samples * (t1 - t0) / scenario.horizon))
         # Integrate segment by segment: the inputs have kinks at the breakpoints.
         sol = None
         # LSODA's dense output can straddle an event it cannot bracket on a runaway; Radau then keeps the trajectory.
         for solver in dict.fromkeys((method, "Radau")):
             try:
-                sol = scipy.integrate.solve_ivp(rhs, (t0, t1), X, method=solver, max_step=max_step, rtol=1e-7, atol=1e-10,
+                sol = scipy.integrate.solve_ivp(rhs, (t0, t1), X, method=solver, jac=jac, max_step=max_step, rtol=1e-7, atol=1e-10,
                                                 t_eval=np.linspace(t0, t1, n_eval + 1)[1:], events=(contact, drop))
                 break
             except ValueError as exc:
                 failure = f"{exc} at t ~ {t0:.6g} s"
+            except _BudgetExceeded as exc:
+                failure, out_of_budget = str(exc), True
+                break
+        if out_of_budget:
+            break
         if sol is None:
             break
         failure = ""
@@ -186,6 +234,9 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     gaps, coils = np.empty(len(t)), np.empty(len(t))
     saturated = False
     for j, (tj, Xj) in enumerate(zip(t, Xa)):
+        # Each sample's inputs, from the segment it lies in (right-continuous at the breakpoints).
+        k = min(int(np.searchsorted(knots, tj, side="right")) - 1, len(knots) - 2)
+        segment.update(t0=knots[k], u0=values[k], du=(values[k + 1] - values[k]) / (knots[k + 1] - knots[k]))
         _, coil, gap = solve_acceleration(Xj, inputs(tj))
         gaps[j], coils[j] = gap, coil
         saturated |= abs(coil) >= coil_limit * (1 - 1e-12)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 
 from ..analysis.responses import Scenario, simulate, worksheet_scenarios
 from ..design.analytic import closed_form_design
@@ -17,6 +19,7 @@ from ._coupled import coupled_vehicle
 from ._geometry import DOF_NAMES, N_MODULES, canted_geometry, roll_spring, worksheet_layout
 from ._nonlinear import NONLINEAR_UNITS, simulate_nonlinear_module
 from ._ride import RIDE_UNITS, ride_model, ride_quality
+from ._structure import ForceFreeSplit, blockwise_certificate, force_free_split, marginal_modes, quotient
 from ._worksheet import worksheet_vehicle
 
 MOTION_UNITS = {"y": "m", "z": "m", "theta": "rad", "psi": "rad", "phi": "rad", "time": "s"}
@@ -24,10 +27,30 @@ MOTION_UNITS = {"y": "m", "z": "m", "theta": "rad", "psi": "rad", "phi": "rad", 
 
 def _peaks(response, names) -> dict:
     out = {}
+    final = response.exact(response.scenario.horizon)
     for name in names:
         t, v = response.peak(name)
-        out[name] = {"peak": abs(v), "peak_signed": v, "time": t, "final": float(response.exact(response.scenario.horizon)[response.system.output_names.index(name)])}
+        out[name] = {"peak": abs(v), "peak_signed": v, "time": t, "final": float(final[response.system.output_names.index(name)])}
     return out
+
+
+def _gap_peaks(response) -> dict:
+    """Peak |gap error| (the magnet's gap minus nominal, along its axis): at each module on the sample grid, the worst refined."""
+    rows = [response.system.output_names.index(f"gap_error_{i + 1}") for i in range(N_MODULES)]
+    sampled = np.abs(response.y[:, rows]).max(axis=0)
+    worst = int(np.argmax(sampled))
+    t, v = response.peak(f"gap_error_{worst + 1}")
+    return {"per_module_sampled": [float(x) for x in sampled], "worst_module": worst + 1, "peak": abs(v), "time": t}
+
+
+def _with_relative_heave(system: StateSpace, factor: float) -> StateSpace:
+    """Append ``z_rel``: heave minus the mean guideway height under the modules (g_i = factor * vertical guideway)."""
+    c = system.C[system.output_names.index("z")]
+    d = system.D[system.output_names.index("z")].copy()
+    for i in range(N_MODULES):
+        d[system.input_names.index(f"g{i + 1}")] -= 1.0 / (N_MODULES * factor)
+    return StateSpace(system.A, system.B, np.vstack([system.C, c]), np.vstack([system.D, d]), system.state_names,
+                      system.input_names, system.output_names + ("z_rel",))
 
 
 def _module_inputs(system: StateSpace, gust: float, g: float, lateral: float = 0.0) -> tuple[float, ...]:
@@ -55,33 +78,50 @@ def vehicle_scenarios(problem: Problem, system: StateSpace, guideway_factor: flo
 
 @dataclass(frozen=True)
 class VehicleStudy:
+    """One design on the 12-module vehicle: the loop, its stability and certificate, responses, nonlinear and ride checks (SI)."""
+
     problem: Problem
     model: LoopModel
     gains: list
     design: str
     vehicle: StateSpace
-    form: str  # "worksheet" (eq. 29-32) or "coupled rigid body"
+    form: str  # "worksheet (eq. 29-32)" or "coupled rigid body"
     coefficients: np.ndarray | None
     cross_terms: np.ndarray | None
     responses: dict = field(repr=False)
+    stability: dict = field(default_factory=dict)
     motions: dict = field(default_factory=dict)
     lift: dict = field(default_factory=dict)
     certificate: dict = field(default_factory=dict)
     nonlinear: dict = field(default_factory=dict)
     ride: dict = field(default_factory=dict)
 
+    @property
+    def failures(self) -> list[str]:
+        """Why this design fails on the vehicle (empty when it is stable, certified and every nonlinear scenario passed)."""
+        out = []
+        if not self.stability.get("stable", False):
+            out.append(self.stability.get("reason", "the vehicle loop is not asymptotically stable"))
+        if not self.certificate.get("certified", False):
+            out.append(f"vehicle certificate: {self.certificate.get('status')}")
+        out += [f"nonlinear {name}: {nonlinear_verdict(r)}" for name, r in self.nonlinear.items() if not r["passed"]]
+        return out
+
     def to_dict(self) -> dict:
         units = {"gains": {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m"}, "motions": MOTION_UNITS, "nonlinear": NONLINEAR_UNITS,
                  "ride": RIDE_UNITS, "coefficients": "kg (heave, sway) and kg*m (pitch, yaw)", "cross_terms": "N*m/rad",
-                 "lift": {"heave_per_gap": "m/m", "sway_per_gap": "m/m"}, "poles": "rad/s"}
+                 "lift": {"heave_per_gap": "m/m", "sway_per_gap": "m/m"}, "poles": "rad/s", "spectral_abscissa": "rad/s",
+                 "decay_rate": "1/s", "gaps": "m", "drift": {"steady_gap_error_1_per_offset": "m/m", "sc_ampere_turn_rate_per_offset": "A/(s*m)"},
+                 "coupling_bound": "1/s", "tolerated_coupling": "1/s", "time_s": "s"}
         poles = sorted(self.vehicle.poles, key=lambda p: (p.real, p.imag))
         return {
-            "status": "evaluated", "problem": self.problem.name, "source": self.problem.source, "mode": self.problem.mode,
+            "status": "failed" if self.failures else "passed", "failures": self.failures,
+            "problem": self.problem.name, "source": self.problem.source, "mode": self.problem.mode,
             "form": self.form, "design": self.design, "units": units,
             "gains": dict(zip(("Ka", "Kv", "Ki", "Kf"), self.gains)),
             "states": len(self.vehicle.state_names),
             "poles": [{"re": float(p.real), "im": float(p.imag)} for p in poles],
-            "spectral_abscissa": self.vehicle.spectral_abscissa,
+            "stability": self.stability,
             "coefficients": None if self.coefficients is None else self.coefficients.tolist(),
             "cross_terms": None if self.cross_terms is None else self.cross_terms.tolist(),
             "motions": self.motions, "lift": self.lift, "certificate": self.certificate,
@@ -95,36 +135,104 @@ class VehicleStudy:
         return _figures.write_all(self, out_dir)
 
 
-def _certificate(A: np.ndarray, internal: np.ndarray | None) -> dict:
-    """The decay-rate certificate of the loop (on the quotient by the force-free integrator modes, when there are any)."""
-    try:
-        from ..certify import certify_decay_rate
-    except ImportError as exc:  # the certificate machinery is optional at run time
-        return {"status": "unavailable", "certified": False, "reason": f"maglev_opt.certify not importable ({exc})"}
-    info: dict = {}
-    if internal is not None and internal.shape[1]:
-        residual = float(np.linalg.norm(A @ internal) / max(np.linalg.norm(A), 1.0))
-        # Orthonormal complement: the induced map on R^n / span(internal) is P A P^T (A maps the span to 0).
-        Q, _ = np.linalg.qr(internal, mode="complete")
-        P = Q[:, internal.shape[1]:].T
-        info = {"internal_integrator_modes": int(internal.shape[1]), "internal_mode_residual": residual,
-                "scope": "quotient by the integrator combinations that exert no force on the body (eigenvalue 0: marginal, not certified)"}
-        A = P @ A @ P.T
-    result = certify_decay_rate(A).to_dict()
-    result.update(info)
+def nonlinear_verdict(r: dict) -> str:
+    """Why a nonlinear scenario failed, in words."""
+    if r.get("crashed"):
+        return "gap contact (crash)"
+    if r.get("dropped"):
+        return "dropped off the rail (gap beyond twice nominal)"
+    return r.get("failure") or "failed"
+
+
+def _dominant_motion(A: np.ndarray, eigenvalue: complex, velocity_rows: list[int], inertia: np.ndarray, names) -> dict:
+    """Share of each body motion in a mode's kinetic energy (unit-free, so heave and pitch compare)."""
+    w, X = np.linalg.eig(A)
+    k = int(np.argmin(np.abs(w - eigenvalue)))
+    energy = inertia * np.abs(X[velocity_rows, k]) ** 2
+    share = energy / energy.sum() if energy.sum() > 0 else energy
+    return {name: float(v) for name, v in zip(names, share)}
+
+
+def _stability(A: np.ndarray, scope: str, mode_shape) -> dict:
+    eig = np.linalg.eigvals(A)
+    sigma = float(eig.real.max())
+    out = {"stable": sigma < 0, "spectral_abscissa": sigma, "scope": scope, "states": int(A.shape[0])}
+    if sigma >= 0:
+        worst = eig[np.argmax(eig.real)]
+        worst = complex(worst.real, abs(worst.imag))
+        shares = mode_shape(worst)
+        main = max(shares, key=shares.get) if shares else None
+        out.update(offending_eigenvalue={"re": worst.real, "im": worst.imag}, frequency_hz=worst.imag / (2 * math.pi),
+                   mode_energy_shares=shares, dominant_motion=main,
+                   reason=(f"the vehicle loop is unstable: eigenvalue {worst.real:.6g} +- {worst.imag:.6g}j rad/s"
+                           f" ({worst.imag / (2 * math.pi):.4g} Hz), mostly {main}"))
+    return out
+
+
+def _certify(A):
+    from ..certify import certify_decay_rate
+
+    return certify_decay_rate(A)
+
+
+def _coupled_certificate(vehicle: StateSpace, split: ForceFreeSplit) -> dict:
+    """The decay-rate certificate of the coupled loop on the quotient by its force-free integrators, block by block."""
+    Az = split.T.T @ vehicle.A @ split.T
+    keep = split.kept
+    pos = {j: i for i, j in enumerate(keep)}
+    blocks = [np.array([pos[j] for j in split.body_block])] + [np.array([pos[j] for j in b]) for b in split.free_blocks]
+    names = ["body and the force-carrying controllers"] + [f"force-free controller {k + 1}" for k in range(len(split.free_blocks))]
+    started = time.perf_counter()
+    Aq = Az[np.ix_(keep, keep)]
+    # A power-of-two diagonal similarity (exact in floating point, block structure kept): without it
+    # the coil's ampere-turn scale makes P so ill-conditioned that it tolerates no coupling at all.
+    _, (scale, _) = scipy.linalg.matrix_balance(Aq, permute=False, separate=True)
+    result = blockwise_certificate(Aq / scale[:, None] * scale[None, :], blocks, names, _certify)
+    result["coupling_relative"] = result["coupling_bound"] / max(float(np.linalg.norm(Aq / scale[:, None] * scale[None, :])), 1e-300)
+    result["time_s"] = time.perf_counter() - started
+    result["scope"] = (f"the {len(keep)}-state quotient of the {vehicle.A.shape[0]}-state loop by its {len(split.integrators)} force-free "
+                       "integrator combinations (eigenvalue 0, not certified)")
+    result["quotient_states"] = int(len(keep))
     return result
+
+
+def _worksheet_certificate(vehicle: StateSpace, n_module: int) -> dict:
+    """Eq. 29-32 drive the body from the modules and never back (block triangular): modules certified, body inspected."""
+    A = vehicle.A
+    started = time.perf_counter()
+    module = A[:n_module, :n_module]
+    identical = all(np.array_equal(A[i * n_module:(i + 1) * n_module, i * n_module:(i + 1) * n_module], module) for i in range(N_MODULES))
+    cert = _certify(module)
+    body = A[N_MODULES * n_module:, N_MODULES * n_module:]
+    body_eig = np.linalg.eigvals(body)
+    return {"certified": False, "status": "not_certified", "decay_rate": None, "time_s": time.perf_counter() - started,
+            "scope": "block triangular: 12 module loops (identical) drive the body (eq. 29-32), the body never acts back",
+            "module_block": {"status": cert.status.value, "certified": cert.certified, "decay_rate": cert.decay_rate,
+                             "identical_copies": N_MODULES if identical else 1},
+            "body_block_eigenvalues": [{"re": float(z.real), "im": float(z.imag)} for z in body_eig],
+            "reason": "eq. 29-32 leave heave and sway free double integrators (eigenvalue 0) and pitch and yaw undamped: "
+                      "the worksheet's body is marginal whatever the modules do"}
 
 
 def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", monte_carlo: bool = True,
                   nonlinear_scenarios: tuple[str, ...] = ("gust", "descent", "step", "combined")) -> VehicleStudy:
     """Evaluate a design (default: the closed form for the problem's spec) on the 12-module vehicle.
 
+    An unstable vehicle loop is a result, not an error: it is reported with its offending
+    eigenvalue and no responses or ride figures (they would be meaningless).
+
     Parameters
     ----------
+    problem
+        A validated problem; missing [vehicle] and [ride] sections take their defaults.
     gains
         [Ka, Kv, Ki, Kf] (SI); ``None`` for the closed form.
     design
         Label of where the gains came from (``analytic`` or ``tuned``).
+    monte_carlo
+        Cross-check the module's ride quality by Monte Carlo.
+    nonlinear_scenarios
+        Module scenarios to run on the nonlinear magnet.
     """
     model = loop_model(problem)
     p = model.plant
@@ -139,13 +247,24 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
     if problem.mode == "worksheet":
         body = [mass, veh.pitch_inertia, veh.yaw_inertia, veh.cant_angle, veh.worksheet_pitch_cant_angle, veh.worksheet_rail_stiffness]
         vehicle, coefficients, cross = worksheet_vehicle(model.structure, gains, p.parameters, list(model.loop_parameters), body, layout)
-        form, factor, motion_names, internal = "worksheet (eq. 29-32)", 1.0, ("y", "z", "theta", "psi"), None
+        form, factor, motion_names = "worksheet (eq. 29-32)", 1.0, ("y", "z", "theta", "psi")
+        n_module = model.structure.n_states
+        velocity_rows = [vehicle.state_names.index(n) for n in ("dz", "dy", "dtheta", "dpsi")]
+        inertia = np.array([mass, mass, veh.pitch_inertia, veh.yaw_inertia])
+        shape_names = ("z", "y", "theta", "psi")
+        certificate = _worksheet_certificate(vehicle, n_module)
+        # The worksheet's body is marginal by construction (certificate above); its responses are
+        # still the worksheet's figures, so stability is judged on the module loops that drive it.
+        stability = _stability(vehicle.A[:n_module, :n_module], "one module loop (12 identical copies drive the body)",
+                               lambda w: {})
+        stability["body"] = "marginal: free heave and sway, undamped pitch and yaw (eq. 29-32)"
+        simulated, marginal = vehicle, None
     else:
         geo = canted_geometry(layout, veh.cant_angle, veh.half_width)
         # The problem's plant is the car's loop; each module carries 1/n of it (the closed-form gains are unchanged).
         gravity = problem.plant.gravity
         share_force = mass * gravity / (N_MODULES * math.cos(veh.cant_angle))
-        k_perp = roll_spring(share_force, p.gap or 0.0254 * 2, veh.pole_offset) if p.gap else 0.0
+        k_perp = roll_spring(share_force, p.gap, veh.pole_offset) if p.gap else 0.0
         radius2 = float(np.sum(geo.perpendicular_rows[:, 2] ** 2))
         k_roll = k_perp * radius2
         c_perp = 2 * veh.roll_damping * k_perp / math.sqrt(k_roll / veh.roll_inertia) if k_roll > 0 else 0.0
@@ -158,25 +277,35 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
         vehicle = coupled_vehicle(model.structure, gains, list(model.loop_parameters), magnet, mass_matrix,
                                   geo.axis_rows, geo.perpendicular_rows, loads, DOF_NAMES, ("Fz", "Fy"))
         form, factor, motion_names = "coupled rigid body", math.cos(veh.cant_angle), ("z", "y", "phi", "theta", "psi")
-        # Integrator combinations whose forces cancel on the body: null space of J^T in the x3 coordinates.
-        _, sv, Vt = np.linalg.svd(geo.axis_rows.T)
-        null = Vt[int(np.sum(sv > 1e-9 * sv[0])):].T
-        internal = np.zeros((vehicle.A.shape[0], null.shape[1]))
-        n_c = model.structure.n_states - 2
-        x3_rows = [10 + i * n_c for i in range(N_MODULES)]
-        internal[x3_rows, :] = null
-        # Left and right gaps in unison: steady heave and sway per unit gap shift (integral action makes it exact).
-        g_cols = [vehicle.input_names.index(f"g{i + 1}") for i in range(N_MODULES)]
-        dc = _dc_gain(vehicle, internal, g_cols)
-        lift = {"heave_per_gap": float(dc[vehicle.output_names.index("z")]), "sway_per_gap": float(dc[vehicle.output_names.index("y")]),
-                "expected_heave_per_gap": 1.0 / math.cos(veh.cant_angle)}
+        n_dof = len(DOF_NAMES)
+        split = force_free_split(geo.axis_rows, 2 * n_dof, model.structure.n_states - 2)
+        simulated = quotient(vehicle, split)
+        velocity_rows = [vehicle.state_names.index(f"d{n}") for n in DOF_NAMES]
+        inertia, shape_names = np.diag(mass_matrix), DOF_NAMES
+        stability = _stability(simulated.A, f"quotient by the {len(split.integrators)} force-free integrator combinations",
+                               lambda w: _dominant_motion(vehicle.A, w, velocity_rows, inertia, shape_names))
+        groups = {"gap errors": tuple(f"gap_error_{i + 1}" for i in range(N_MODULES)), "body motions": DOF_NAMES,
+                  "control-coil currents": tuple(f"coil_{i + 1}" for i in range(N_MODULES)),
+                  "superconducting-coil currents": tuple(f"sc_{i + 1}" for i in range(N_MODULES))}
+        marginal = marginal_modes(vehicle, split, groups) if stability["stable"] else {
+            "count": int(len(split.integrators)), "eigenvalue": 0.0, "seen_in": None}
+        stability["marginal_modes"] = marginal
+        certificate = _coupled_certificate(vehicle, split) if stability["stable"] else {
+            "certified": False, "status": "not_certified", "decay_rate": None, "reason": stability["reason"]}
+        if stability["stable"]:
+            # Left and right gaps in unison: steady heave and sway per unit gap shift (integral action makes it exact).
+            dc = _dc_gain(simulated, [f"g{i + 1}" for i in range(N_MODULES)])
+            lift = {"heave_per_gap": float(dc[simulated.output_names.index("z")]), "sway_per_gap": float(dc[simulated.output_names.index("y")]),
+                    "expected_heave_per_gap": 1.0 / math.cos(veh.cant_angle)}
+    stability["full_loop_spectral_abscissa"] = vehicle.spectral_abscissa
     scenarios = vehicle_scenarios(problem, vehicle, factor)
     responses, motions = {}, {}
-    if vehicle.spectral_abscissa <= 1e-9:
+    if stability["stable"]:
+        relative = _with_relative_heave(simulated, factor)
         for name, sc in scenarios.items():
-            responses[name] = simulate(vehicle, sc, samples_per_second=500.0)
-            motions[name] = _peaks(responses[name], motion_names)
-    certificate = _certificate(vehicle.A, internal)
+            responses[name] = simulate(relative, sc, samples_per_second=500.0)
+            motions[name] = _peaks(responses[name], motion_names + ("z_rel",))
+            motions[name]["gaps"] = _gap_peaks(responses[name]) if "gap_error_1" in relative.output_names else None
     nonlinear = {}
     if p.has_nonlinear_model:
         module_scenarios = worksheet_scenarios(problem)
@@ -190,22 +319,24 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
                 continue
             nonlinear[name] = r.to_dict()
     ride_spec = problem.section("ride")
-    outputs = {"rms_gap_error": "gap_error", "rms_coil_current": "coil_ampere_turns"}
-    module_ride = ride_model(model.closed_loop(gains), {"g": 1.0}, outputs, "acceleration", ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
-    ride = {"module": ride_quality(module_ride, ride_spec, monte_carlo=monte_carlo).to_dict()}
-    if problem.mode != "worksheet":
-        v_ride = ride_model(vehicle, {f"g{i + 1}": factor for i in range(N_MODULES)},
+    module_loop = model.closed_loop(gains)
+    ride = {}
+    if module_loop.spectral_abscissa < 0:
+        outputs = {"rms_gap_error": "gap_error", "rms_coil_current": "coil_ampere_turns"}
+        module_ride = ride_model(module_loop, {"g": 1.0}, outputs, "acceleration", ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
+        ride["module"] = ride_quality(module_ride, ride_spec, monte_carlo=monte_carlo).to_dict()
+    if problem.mode != "worksheet" and stability["stable"]:
+        # On the quotient: the force-free integrators are not driven by gaps moving in unison and not seen by these outputs.
+        v_ride = ride_model(simulated, {f"g{i + 1}": factor for i in range(N_MODULES)},
                             {"rms_gap_error": "gap_error_1", "rms_coil_current": "coil_1"}, "ddz",
                             ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
         ride["vehicle_heave_in_unison"] = ride_quality(v_ride, ride_spec, monte_carlo=False).to_dict()
-    return VehicleStudy(problem, model, gains, design, vehicle, form, coefficients, cross, responses, motions, lift,
+    return VehicleStudy(problem, model, gains, design, vehicle, form, coefficients, cross, responses, stability, motions, lift,
                         certificate, nonlinear, ride)
 
 
-def _dc_gain(system: StateSpace, internal: np.ndarray, columns: list[int]) -> np.ndarray:
-    """Steady output for a unit step on the summed ``columns``, on the quotient by the force-free integrator modes."""
-    Q, _ = np.linalg.qr(internal, mode="complete")
-    P = Q[:, internal.shape[1]:].T
-    A, b = P @ system.A @ P.T, P @ system.B[:, columns].sum(axis=1)
-    C, d = system.C @ P.T, system.D[:, columns].sum(axis=1)
-    return C @ np.linalg.solve(-A, b) + d
+def _dc_gain(system: StateSpace, inputs: list[str]) -> np.ndarray:
+    """Steady outputs for a unit step on the summed ``inputs`` of a Hurwitz system."""
+    columns = [system.input_names.index(n) for n in inputs]
+    b, d = system.B[:, columns].sum(axis=1), system.D[:, columns].sum(axis=1)
+    return system.C @ np.linalg.solve(-system.A, b) + d

@@ -14,6 +14,10 @@ def test_bench_returns_figures_and_prints_nothing(capsys):
     for key in ("n3_certificate_s", "n3_exact_check_s", "n44_certificate_s", "n44_exact_check_s"):
         assert math.isfinite(out[key]) and out[key] > 0
     assert out["n44_states"] == 44 and out["certified"] is True
+    for key in ("worksheet_nominal_certificate_s", "worksheet_exact_check_s", "worksheet_robust_certificate_s",
+                "worksheet_largest_box_s"):
+        assert math.isfinite(out[key]) and out[key] > 0
+    assert out["worksheet_vertices"] == 4 and out["worksheet_robust_certified"] is True
 
 
 def test_no_placeholder_markers_and_public_names():

@@ -44,3 +44,16 @@ def test_tuned_without_tuner_or_bad_key_exits_2(capsys):
     err = capsys.readouterr().err
     assert "vehicle.cant_angle" in err and "fix:" in err
     assert main(["vehicle", VEHICLE, "--set", 'ride.speed="3 kg"']) == 2
+
+
+def test_unstable_vehicle_exits_1_with_everything_printed(capsys):
+    """The worksheet problem (no [vehicle] section: defaults) with the closed form: unstable in pitch, exit 1, JSON still out."""
+    worksheet = str(ROOT / "problems" / "worksheet.toml")
+    assert main(["vehicle", worksheet, "--json", "--set", "ride.monte_carlo_runs=20", "--set", 'ride.monte_carlo_duration="1 s"']) == 1
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert result["status"] == "failed" and result["stability"]["stable"] is False
+    assert result["stability"]["dominant_motion"] == "theta"
+    assert set(result["nonlinear"]) == {"gust", "descent", "step", "combined"} and result["ride"]["module"]["exact"]
+    assert result["units"]["spectral_abscissa"] == "rad/s"
+    assert captured.err.count("\n") == 1 and "unstable" in captured.err

@@ -71,10 +71,47 @@ def test_vertical_gust_heave_matches_module_loop_order(study):
 def test_full_coupled_loop_is_certified(study):
     cert = study.certificate
     assert cert["certified"] is True
-    assert cert["internal_integrator_modes"] == 8  # 12 integrators, 4 body motions the gaps see
+    marginal = study.stability["marginal_modes"]
+    assert marginal["count"] == 8  # 12 integrators, 4 body motions the gaps see
     poles = study.vehicle.poles
     stable = poles[np.abs(poles) > 1e-8]
+    assert np.sum(np.abs(poles) <= 1e-8) == 8
     assert 0 < cert["decay_rate"] <= -stable.real.max() * (1 + 1e-9)
+    assert study.stability["spectral_abscissa"] == pytest.approx(stable.real.max(), rel=1e-6)
+
+
+def test_marginal_modes_are_seen_only_in_the_superconducting_currents_and_drift(study):
+    """A rail offset under one module only: the gaps settle, the modules' integrators ramp against each other."""
+    marginal = study.stability["marginal_modes"]
+    assert marginal["seen_in"] == {"gap errors": False, "body motions": False, "control-coil currents": False,
+                                   "superconducting-coil currents": True}
+    drift = marginal["drift_offset_module_1"]
+    # Cross-check on the full 22-state loop by the exact response: the SC current's slope and the gap's steady error.
+    offset = 1e-3
+    u = tuple(offset if name == "g1" else 0.0 for name in study.vehicle.input_names)
+    r = simulate(study.vehicle, Scenario("offset", (0.0, 30.0), (u, u)), samples_per_second=20.0)
+    names = study.vehicle.output_names
+    late, later = r.exact(28.0), r.exact(30.0)
+    slope = (later[names.index("sc_1")] - late[names.index("sc_1")]) / 2.0
+    assert slope == pytest.approx(drift["sc_ampere_turn_rate_per_offset"][0] * offset, rel=1e-6)
+    assert later[names.index("gap_error_1")] == pytest.approx(drift["steady_gap_error_1_per_offset"] * offset, rel=1e-6)
+    assert abs(slope) > 1e3  # kA-turn per second per mm: no rigid motion of the car can follow that rail
+
+
+def test_descent_reports_the_gap_error_not_the_absolute_heave(study):
+    descent = study.motions["descent"]
+    cos = math.cos(math.radians(35))
+    assert descent["z"]["peak"] > 100 * descent["z_rel"]["peak"]  # the body follows the guideway down
+    # In pure heave, each magnet's gap error is the relative heave projected onto its canted axis.
+    assert descent["gaps"]["peak"] == pytest.approx(cos * descent["z_rel"]["peak"], rel=1e-6)
+
+
+def test_no_warning_from_the_marginal_modes():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        vehicle_study(load_problem(VEHICLE), monte_carlo=False, nonlinear_scenarios=())
 
 
 def test_ideal_stability_is_not_a_given():

@@ -1,0 +1,94 @@
+"""``maglev-opt certify``: decay rate, H-inf bounds and the robust box of a design, each proven in exact arithmetic."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from ..design.analytic import Gains, closed_form_design
+from ..errors import DesignFailure, UsageError
+from ..jobs.certify import certificate_study
+from ..model.loop_model import loop_model
+from ..problem import load_problem
+
+GAIN_KEYS = ("Ka", "Kv", "Ki", "Kf")
+_DESIGN_FIX = "use --design analytic, --design tuned or --design FILE.json (the JSON that analytic --json or tune --json prints)"
+
+
+def add_parser(sub, add_problem_arguments) -> None:
+    p = sub.add_parser("certify", help="LMI certificates (decay rate, H-inf, robust box) verified in exact rational arithmetic")
+    add_problem_arguments(p)
+    p.add_argument("--design", default="analytic", metavar="analytic|tuned|FILE.json",
+                   help="where the gains come from (default analytic); FILE.json is any JSON with a gains object")
+    p.set_defaults(handler=run)
+
+
+def gains_from_file(path: str) -> Gains:
+    """Read ``gains`` {Ka, Kv, Ki, Kf} (SI) from a JSON file such as ``analytic --json`` prints.
+
+    Raises
+    ------
+    UsageError
+        Naming the file, the key and the fix, for a missing or unreadable file, invalid JSON,
+        no ``gains`` object, or a missing or non-numeric gain.
+    """
+    file = Path(path)
+    if not file.is_file():
+        raise UsageError(f"--design {path}: no such file and not 'analytic' or 'tuned'; fix: {_DESIGN_FIX}")
+    try:
+        document = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: cannot read the file ({exc.__class__.__name__}); fix: give a readable UTF-8 JSON file") from None
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); fix: {_DESIGN_FIX}") from None
+    gains = document.get("gains") if isinstance(document, dict) else None
+    if not isinstance(gains, dict):
+        raise UsageError(f"{path}: gains: no 'gains' object; fix: add \"gains\": {{\"Ka\": ..., \"Kv\": ..., \"Ki\": ..., \"Kf\": ...}} in SI")
+    values = []
+    for key in GAIN_KEYS:
+        value = gains.get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise UsageError(f"{path}: gains.{key}: expected a finite number (SI), got {value!r}; "
+                             f"fix: give all of {', '.join(GAIN_KEYS)} (Ka s^2, Kv s, Ki 1/s, Kf A/m)")
+        values.append(float(value))
+    return Gains(*values)
+
+
+def design_gains(problem, design: str) -> Gains:
+    """The gains ``--design`` names: the closed form, the tuner's verified optimum, or a file."""
+    if design == "analytic":
+        p = loop_model(problem).plant
+        return closed_form_design(p.mass, p.stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth).gains
+    if design == "tuned":
+        from ..design.tuning import Tuner
+
+        result = Tuner(problem).solve()
+        if not result.ok or result.gains is None:
+            raise DesignFailure(f"tuning did not give a verified design ({result.status.value}); nothing to certify "
+                                "(run maglev-opt tune for the details, or certify --design analytic)", result.to_dict())
+        return result.gains
+    return gains_from_file(design)
+
+
+def run(args) -> int:
+    from .main import dumps, write_summary
+
+    problem = load_problem(args.problem, args.overrides)
+    study = certificate_study(problem, design_gains(problem, args.design), design=args.design)
+    result = study.to_dict()
+    if args.out is not None:
+        write_summary(args.out, result, problem)
+    if args.json:
+        print(dumps(result))
+    else:
+        print(study.text(problem.display))
+        if args.out is not None:
+            print(f"\nwrote {args.out}/summary.json")
+    if not study.certified:
+        z = result["offending_eigenvalue"]
+        print(f"maglev-opt: not certified ({', '.join(result['failed'])}): offending eigenvalue "
+              f"{z['re']:.6g}{z['im']:+.6g}j rad/s ({z['where']})", file=sys.stderr)
+        return 1
+    return 0
