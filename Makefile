@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# Exit 1 is a design failure (not verified, not certified): the report is written and says which, so
+# `make run` reports it and succeeds; bad input (exit 2) or a crash fails the target.
 run: $(STAMP)
-	$(BIN)/maglev-opt analytic problems/worksheet.toml --out results/worksheet
+	$(BIN)/maglev-opt run problems/worksheet.toml --out results/worksheet || { rc=$$?; [ $$rc -eq 1 ] && \
+	  echo "make run: a design failed its checks (exit 1); see results/worksheet/report.html"; [ $$rc -eq 1 ]; }
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -29,8 +32,14 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m maglev_opt.bench
 
+# Reference results of every problem, each directory rebuilt from nothing. The sweep stage of
+# problems/sweep.toml (50 x 50 points, about 0.6 s a point on one worker) dominates: WORKERS splits it.
+WORKERS ?= 2
 results: $(STAMP)
-	$(BIN)/maglev-opt analytic problems/worksheet.toml --out results/worksheet
+	for p in problems/*.toml; do \
+	  name=$$(basename $$p .toml); rm -rf results/$$name; \
+	  $(BIN)/maglev-opt run $$p --out results/$$name --workers $(WORKERS) || [ $$? -eq 1 ] || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) .pytest_cache

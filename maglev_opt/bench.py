@@ -137,7 +137,7 @@ def main() -> None:
     for name, fn in sections.items():
         print(f"== {name} (medians)")
         for label, value in fn().items():
-            print(f"  {label:<55} {value:10.3f}" if isinstance(value, float) else f"  {label:<55} {value}")
+            print(f"  {label:<70} {value:10.4g}" if isinstance(value, float) else f"  {label:<70} {value}")
 
 
 if __name__ == "__main__":

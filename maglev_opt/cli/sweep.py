@@ -9,13 +9,18 @@ from pathlib import Path
 from ..errors import UsageError
 
 
+def add_sweep_arguments(p, prefix: str = "") -> None:
+    """The executor options of a sweep (shared by ``sweep`` and ``run``, whose sweep stage takes the same)."""
+    p.add_argument("--workers", type=int, default=1, metavar="N", help=prefix + "worker processes (local) or LocalCluster workers (dask); default 1")
+    p.add_argument("--executor", choices=("local", "dask"), default="local", help=prefix + "local process pool or a Dask distributed cluster")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help=prefix + "Dask scheduler, e.g. tcp://HOST:PORT (default: a LocalCluster)")
+    p.add_argument("--resume", action="store_true", help=prefix + "skip points already in the result file (refused if the problem changed)")
+
+
 def add_parser(sub, add_problem_arguments) -> None:
     p = sub.add_parser("sweep", help="sweep plant keys (mass, gap, ...) into results/<name>/sweep.sqlite, CSV and heatmaps")
     add_problem_arguments(p)
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes (local) or LocalCluster workers (dask); default 1")
-    p.add_argument("--executor", choices=("local", "dask"), default="local", help="local process pool or a Dask distributed cluster")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler, e.g. tcp://HOST:PORT (default: a LocalCluster)")
-    p.add_argument("--resume", action="store_true", help="skip points already in the result file (refused if the problem changed)")
+    add_sweep_arguments(p)
     p.set_defaults(handler=run)
 
 

@@ -68,6 +68,7 @@ class TuneResult:
     models: list
     warm_start: dict | None = field(default=None, repr=False)
     messages: tuple = ()
+    objective_name: str = ""  # tune.objective; the objective's value is from the independent check, in SI
 
     @property
     def ok(self) -> bool:
@@ -81,6 +82,7 @@ class TuneResult:
         return {
             "status": self.status.value,
             "objective": self.objective,
+            "objective_name": self.objective_name,
             "gains": self.gains.to_dict() if self.gains else None,
             "constraints": self.constraints,
             "robustness": self.robustness,
@@ -317,14 +319,20 @@ class Tuner:
         """Rows at local maxima of their limit with closeness >= ``near``, each limit's largest row, their
         neighbours, and the Routh rows."""
         selection = {}
+        capped = np.where(np.isfinite(closeness), closeness, 1e300)
+        worst = {g.start: float(np.max(capped[:, g.start:g.stop])) for g in self._rows.groups}
         for i in range(closeness.shape[0]):
             chosen = set() if keep is None else set(keep.get(i, np.array([], dtype=int)).tolist())
             for group in self._rows.groups:
-                c = closeness[i, group.start:group.stop]
+                finite = capped[i, group.start:group.stop]
                 if group.kind == ROUTH:
                     chosen.update(range(group.start, group.stop))
                     continue
-                finite = np.where(np.isfinite(c), c, 1e300)
+                if finite.max() < near and finite.max() < 0.5 * worst[group.start]:
+                    # Not near its limit and clearly below the worst model's value: a model that carries
+                    # no rows costs only its Routh rows (the responses' Jacobian is ~90% of an iteration).
+                    continue
+                c = finite
                 left = np.concatenate([[-np.inf], finite[:-1]])
                 right = np.concatenate([finite[1:], [-np.inf]])
                 peaks = np.nonzero((finite >= left) & (finite >= right) & (finite >= near))[0]
@@ -458,8 +466,13 @@ class Tuner:
                 break
             values = self._all_rows(x_opt, params)
             closeness = self._closeness(values, x_opt)
-            missed = np.any(closeness > 1.0 + 1e-6, axis=1)
-            if not missed.any():
+            violated = closeness > 1.0 + 1e-6
+            carried = np.zeros_like(violated)
+            for i, idx in selection.items():
+                carried[i, idx] = True
+            # Carried rows are IPOPT's to satisfy (to its tolerance; the check judges the result);
+            # only rows outside the selection can be missed.
+            if not np.any(violated & ~carried):
                 break
             # Rows the NLP did not carry are violated: add them (and what is near its limit now), re-solve
             # warm from here, with the multipliers of the rows kept.
@@ -527,7 +540,8 @@ class Tuner:
         if self._tightening:
             messages = tuple(f"rows of {name!r} tightened to {factor:.4g} of the limit: the independent check read them higher"
                              for name, factor in self._tightening.items())
-        return TuneResult(status, gains, objective, constraints, robust_worst, solver_info, analytic, models, warm, messages)
+        return TuneResult(status, gains, objective, constraints, robust_worst, solver_info, analytic, models, warm, messages,
+                          "" if self.closed_form else self.spec.objective)
 
     def _range_rows(self, x_opt, gains: Gains, ref: Gains) -> list[dict]:
         """The decision variables' box (tune.gain_range around the closed form), listed where it binds."""

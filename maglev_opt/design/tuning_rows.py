@@ -116,7 +116,9 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
     inputs = np.stack([np.array([scenarios[s].input_at(tk) for tk in times]) for s in SCENARIO_ORDER], axis=2)  # (K+1, 2, 3)
 
     X = ca.SX.zeros(n, len(SCENARIO_ORDER))
-    samples = []  # (2 outputs x 3 scenarios) per sample, sample 0 excluded (the step's jump is not the loop's doing)
+    # (2 outputs x 3 scenarios) per sample. Sample 0 is t = 0+: from rest, only the feedthrough acts there
+    # (the coil of an ideal loop jumps at once; the step's gap error is the step itself).
+    samples = [ca.mtimes(D_b, ca.DM(inputs[0]))]
     k = 0
     for h, count, P_, Gu_, Gs_ in steps:
         for _ in range(count):
@@ -124,7 +126,7 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
             X = ca.mtimes(P_, X) + ca.mtimes(Gu_, ca.DM(inputs[k])) + ca.mtimes(Gs_, slope)
             k += 1
             samples.append(ca.mtimes(C_b, X) + ca.mtimes(D_b, ca.DM(inputs[k])))
-    sample_times = times[1:]
+    sample_times = times
 
     rows, groups, kinds = [], [], []
 
@@ -143,7 +145,8 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
         if coil_limit > 0:
             add(f"peak coil current, {s}", [y[1] / coil_limit for y in series[s]], PEAK, coil_limit, sample_times)
         if gap_bounds[s] > 0:
-            add(f"peak gap error, {s}", [y[0] / gap_bounds[s] for y in series[s]], PEAK, gap_bounds[s], sample_times)
+            # From t = 0+ on the gap error is the loop's doing; at 0+ it is the step irregularity itself.
+            add(f"peak gap error, {s}", [y[0] / gap_bounds[s] for y in series[s][1:]], PEAK, gap_bounds[s], sample_times[1:])
     ramp = problem.scenarios.descent.duration
     if ramp >= spec.window and ramp < scenarios["descent"].horizon:
         # After the ramp ends: e(T + tau) = R(T) - R(tau), R(T) ~ R(window) once settled (checked afterwards).
@@ -160,7 +163,9 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
         objective_series = {"peak_gap_gust": [y[0] for y in series["gust"]],
                             "peak_coil_combined": [y[1] for y in series["combined"]]}[spec.objective]
         add("objective", objective_series, EPIGRAPH, 1.0, sample_times)
-    ise = sum(float(h) * series["gust"][i][0] ** 2 for i, h in enumerate(np.diff(times)))
+    # Trapezoidal integral of the gust's squared gap error over the window (the check uses a Lyapunov equation).
+    gust_gap = [y[0] for y in series["gust"]]
+    ise = sum(0.5 * float(h) * (gust_gap[i] ** 2 + gust_gap[i + 1] ** 2) for i, h in enumerate(np.diff(times)))
 
     # Frequency rows on the loop broken at the magnet's ampere-turns.
     omega = np.logspace(0, math.log10(3e4), spec.frequencies)

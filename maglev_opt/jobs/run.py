@@ -1,0 +1,398 @@
+"""The main job: analytic design -> tuning -> robustness -> certificates -> vehicle -> sweep, then the report.
+
+Every stage's outcome is data: a design that is not verified, not certified or
+unstable is recorded with its numbers and the later stages go on with what
+exists. summary.json is rewritten after every stage (and in a ``finally``), so
+an interrupted or crashing run keeps everything computed before it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.evaluate import evaluate_design
+from ..analysis.responses import SCENARIO_UNITS, worksheet_scenarios
+from ..analysis.robustness import ROBUSTNESS_UNITS
+from ..errors import MaglevError
+from ..model.loop_model import CORRECTIONS, WORKSHEET_SLIPS
+from ..problem import Problem
+from ..report import figures
+from .analytic import GAIN_UNITS, analytic_study, units_map
+
+#: Stages in the order they run; each later one uses what the earlier ones produced, when they produced it.
+STAGES = ("analytic", "tune", "robustness", "certificate", "vehicle", "sweep")
+DESIGNS = ("analytic", "tuned")
+
+
+def _finite(obj):
+    """JSON has no NaN/inf: write them as null so every consumer can parse summary.json."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, (np.floating, np.integer)):
+        return _finite(obj.item())
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def summary_units() -> dict:
+    """Field -> SI unit for summary.json (vehicle and sweep results carry their own ``units`` maps)."""
+    return {
+        "problem": {"scenarios": {"gust": {"force": "N", "horizon": "s"}, "descent": {"drop": "m", "duration": "s", "horizon": "s"},
+                                  "step": {"height": "m", "horizon": "s"}},
+                    "limits": {"coil_ampere_turns": "A"}, "uncertainty": "factors and relative tolerances, 1"},
+        "analytic": units_map(),
+        "tune": {"gains": GAIN_UNITS, "objective": "SI of tune.objective",
+                 "constraints": "value and bound in the SI unit of each limit (m, A, rad, s, 1)",
+                 "robustness": ROBUSTNESS_UNITS, "models": "factors 1; peaks m and A; robustness as in tune.robustness",
+                 "nominal": {"closed_loop_poles": "rad/s", "spectral_abscissa": "rad/s", "scenarios": SCENARIO_UNITS},
+                 "solver": {"solve_time_s": "s", "build_time_s": "s"}},
+        "robustness": ROBUSTNESS_UNITS,
+        "certificate": {"decay_rate": "1/s", "spectral_abscissa": "rad/s", "lmi_decay_rate": "1/s",
+                        "hinf": {"gust_to_gap": "m/N", "guideway_to_coil": "A/m"}, "solver": {"time_s": "s"}},
+        "vehicle": "each design's own map: vehicle.<design>.units",
+        "sweep": "per column: sweep.units",
+        "stages": {"seconds": "s"},
+        "seconds": "s",
+    }
+
+
+def worksheet_slips(mode: str) -> list[dict]:
+    """The worksheet's slips and, per slip, the correction this run applies (physics mode) or none."""
+    return [{"slip": n, "worksheet": text, "corrected": mode == "physics" and n in CORRECTIONS,
+             "correction": CORRECTIONS.get(n) if mode == "physics" else None}
+            for n, text in WORKSHEET_SLIPS.items()]
+
+
+class Progress:
+    """One line per stage on stderr; on a terminal the line also counts the elapsed seconds while the stage runs."""
+
+    def __init__(self, name: str, stream=None):
+        self.name = name
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._stop: threading.Event | None = None
+
+    def start(self, index: int, stage: str) -> None:
+        self.t0 = time.perf_counter()
+        self.label = f"maglev-opt run: {self.name}: [{index}/{len(STAGES)}] {stage}"
+        print(self.label + " ...", end="" if self.tty else "\n", file=self.stream, flush=True)
+        if self.tty:
+            self._stop = threading.Event()
+            threading.Thread(target=self._tick, args=(self._stop,), daemon=True).start()
+
+    def _tick(self, stop: threading.Event) -> None:
+        while not stop.wait(1.0):
+            print(f"\r{self.label} ... {time.perf_counter() - self.t0:.0f} s", end="", file=self.stream, flush=True)
+
+    def done(self, status: str, message: str) -> float:
+        seconds = time.perf_counter() - self.t0
+        if self._stop is not None:
+            self._stop.set()
+            self._stop = None
+        text = f"{status} in {seconds:.1f} s" + (f": {message}" if message else "")
+        print((f"\r{self.label}: " if self.tty else f"{self.label}: ") + text, file=self.stream, flush=True)
+        return seconds
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepOptions:
+    """How the sweep stage runs its points (see :func:`maglev_opt.sweep.run_sweep`)."""
+
+    executor: str = "local"
+    workers: int = 1
+    scheduler: str | None = None
+    resume: bool = False
+
+    def __post_init__(self):
+        from ..errors import UsageError
+
+        if self.workers < 1:
+            raise UsageError(f"--workers must be at least 1, got {self.workers}")
+        if self.scheduler and self.executor != "dask":
+            raise UsageError("--scheduler needs --executor dask")
+
+
+class RunStudy:
+    """The stages of one run, the summary dict they fill and the figures they write (see :func:`run_study`)."""
+
+    def __init__(self, problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress: Progress | None = None):
+        self.problem = problem
+        self.out = Path(out_dir)
+        self.figures_dir = self.out / "figures"
+        self.sweep_options = sweep or SweepOptions()
+        self.progress = progress or Progress(problem.name)
+        self.model = None  # the problem's LoopModel, set by the analytic stage
+        self.gains: dict[str, list[float]] = {}  # design -> [Ka, Kv, Ki, Kf] of every design that exists
+        self.responses: dict[str, dict] = {}  # design -> scenario -> Response, for the comparison figure
+        self.figures: list[dict] = []
+        self.summary: dict = {
+            "status": "running",
+            "exit_code": None,
+            "problem": {"name": problem.name, "title": problem.info.title, "source": problem.source, "mode": problem.mode,
+                        "digest": problem.digest(), "display": dataclasses.asdict(problem.display),
+                        "has_sweep": "sweep" in problem.document,
+                        "scenarios": dataclasses.asdict(problem.scenarios), "limits": dataclasses.asdict(problem.limits),
+                        "uncertainty": dataclasses.asdict(problem.section("uncertainty"))},
+            "units": summary_units(),
+            "stages": {},
+            "slips": worksheet_slips(problem.mode),
+            "figures": self.figures,
+        }
+
+    # ------------------------------------------------------------------ driver
+    def run(self) -> dict:
+        from ..report.html import write_report
+
+        t0 = time.perf_counter()
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "problem.toml").write_text(self.problem.to_toml())
+        try:
+            for index, name in enumerate(STAGES, start=1):
+                self._stage(index, name, getattr(self, f"_{name}"))
+        finally:
+            self.summary["seconds"] = time.perf_counter() - t0
+            stages = self.summary["stages"]
+            codes = [s["exit_code"] for s in stages.values()]
+            complete = len(stages) == len(STAGES)
+            self.summary["exit_code"] = max(codes, default=0) if complete else 1
+            self.summary["status"] = ("verified" if self.summary["exit_code"] == 0 else "design_failure") if complete else "interrupted"
+            self.write_summary()
+            if complete:
+                write_report(self.summary, self.out)
+        return self.summary
+
+    def write_summary(self) -> Path:
+        # Written to a temporary file and renamed, so a crash mid-write never leaves half a summary.
+        path = self.out / "summary.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_finite(self.summary), indent=2) + "\n")
+        os.replace(tmp, path)
+        return path
+
+    def _stage(self, index: int, name: str, body) -> None:
+        self.progress.start(index, name)
+        record: dict = {}
+        try:
+            status, message = body()
+            code = 1 if status == "failed" else 0
+        except MaglevError as exc:  # a design failure or bad stage input: data, with the partial result if any
+            status, message, code = "failed", str(exc), exc.exit_code
+            if getattr(exc, "result", None) is not None:
+                self.summary.setdefault(name, exc.result)
+        except Exception as exc:  # a crash in one stage must not lose the others' results
+            status, message, code = "error", f"{type(exc).__name__}: {exc}", 1
+            record["traceback"] = traceback.format_exc(limit=6).splitlines()[-12:]
+        record.update(status=status, message=message, exit_code=code)
+        record["seconds"] = self.progress.done(status, message)
+        self.summary["stages"][name] = record
+        self.write_summary()
+
+    def _figure(self, stem: str, fig, stage: str, caption: str, sub: str = "") -> None:
+        names = figures.save(fig, self.figures_dir / sub if sub else self.figures_dir, stem)
+        self._register(stem, stage, caption, names, sub)
+
+    def _register(self, stem: str, stage: str, caption: str, names: list[str], sub: str = "") -> None:
+        prefix = f"figures/{sub}/" if sub else "figures/"
+        files = {Path(n).suffix[1:]: prefix + n for n in names if Path(n).stem == stem}
+        if files:
+            self.figures.append({"name": f"{sub}/{stem}" if sub else stem, "stage": stage, "caption": caption, **files})
+
+    # ------------------------------------------------------------------ stages
+    def _analytic(self) -> tuple[str, str]:
+        study = analytic_study(self.problem)
+        self.model = study.model
+        result = study.to_dict()
+        result.pop("units")  # in the top-level units map
+        self.summary["analytic"] = result
+        self.gains["analytic"] = study.design.gains.vector
+        self.responses["analytic"] = study.evaluation.responses
+        names = study.write_figures(self.figures_dir)
+        title = f"{self.problem.name} ({self.problem.mode} mode)"
+        self._register("pole_zero_map", "analytic", f"Pole-zero map (worksheet Fig. 3): open-loop poles, controller zeros and "
+                       f"closed-loop poles of the closed-form design, {title}", names)
+        self._register("responses", "analytic", "Worksheet Figures 6A/6B: the gust and the descending guideway (inputs) and the "
+                       "gap error of the closed-form design (exact matrix exponentials)", names)
+        if not study.evaluation.stable:
+            return "failed", f"the closed-form design is unstable on this loop (spectral abscissa {study.evaluation.system.spectral_abscissa:.4g} rad/s)"
+        return "ok", ""
+
+    def _tune(self) -> tuple[str, str]:
+        from ..design.tuning import Tuner
+
+        tuning = self.problem.section("tune")
+        if not tuning.closed_form and not any(k in self.problem.document for k in ("tune", "constraints")):
+            # With no limits the "optimum" is wherever the gain bounds let the gust peak shrink most:
+            # not a design anyone asked for, so not one to carry into the certificate and vehicle stages.
+            return "skipped", "the problem has no [tune] or [constraints] table: nothing to tune against"
+        tuner = Tuner(self.problem)
+        result = tuner.solve()
+        out = result.to_dict()
+        out["closed_form_mode"] = tuner.closed_form
+        self.summary["tune"] = out
+        if result.gains is None:
+            return "failed", f"{result.status.value}: no gains ({result.solver.get('return_status', 'no solver status')})"
+        omega_ol = self.summary.get("analytic", {}).get("gains", {}).get("omega_ol")
+        out["gains"] = result.gains.to_dict(omega_ol)
+        self.gains["tuned"] = result.gains.vector
+        model = self._loop_model()
+        ev = evaluate_design(model, worksheet_scenarios(self.problem), result.gains.vector, self.problem.scenarios.descent.duration)
+        out["nominal"] = {"closed_loop_poles": ev.poles_dict(), "spectral_abscissa": ev.system.spectral_abscissa, "scenarios": ev.metrics}
+        self.responses["tuned"] = ev.responses
+        d = self.problem.display
+        title = (f"Tuned ({result.status.value}) against closed-form design: {self.problem.name}" if ev.stable else
+                 f"Closed-form design only: the tuned design ({result.status.value}) is unstable, its responses diverge")
+        self._figure("design_comparison", figures.design_comparison(self.responses, d.length, d.ampere_turns, self.problem.limits.coil_ampere_turns, title),
+                     "tune", "Gap error and control-coil ampere-turns of the tuned and the closed-form design in every scenario "
+                     "(nominal plant, exact responses; dashed red: the coil limit where a response comes near it)")
+        if not result.ok:
+            violated = "; ".join(f"{c['name']} = {c['value']:.4g} (bound {c['bound']:.4g})" for c in result.violated)
+            return "failed", f"{result.status.value}" + (f": {violated}" if violated else "")
+        return "ok", result.status.value
+
+    def _loop_model(self):
+        if self.model is None:  # the analytic stage failed before building it
+            from ..model.loop_model import loop_model
+
+            self.model = loop_model(self.problem)
+        return self.model
+
+    def _robustness(self) -> tuple[str, str]:
+        if not self.gains:
+            return "skipped", "no design to analyse"
+        from ..report.design_figures import robustness_curves
+
+        curves, out = robustness_curves(self._loop_model(), self.gains)
+        unstable = [design for design, r in out.items() if r["status"] == "unstable"]
+        self.summary["robustness"] = out
+        if curves:
+            where = f"{self.problem.name}, nominal plant, loop broken at the magnet's ampere-turns"
+            self._figure("bode", figures.bode(curves, f"Bode: {where}"), "robustness",
+                         "Bode plot of the loop gain L and the sensitivity S = 1/(1+L); dotted: gain crossover (phase margin), "
+                         "dashed: Ms = max |S|")
+            self._figure("nyquist", figures.nyquist(curves, f"Nyquist: {self.problem.name}, nominal plant"), "robustness",
+                         "Nyquist plot near -1: the curve stays outside the circle |1 + L| = 1/Ms; the tick on the negative "
+                         "real axis is -1/(upper gain margin)")
+        if unstable:
+            return "failed", "unstable closed loop: " + ", ".join(unstable)
+        return "ok", ""
+
+    def _design_stage(self, key: str, one, nothing: str) -> tuple[str, str]:
+        """Run ``one(design, gains) -> (result, problems)`` for every design that exists into ``summary[key]``."""
+        if not self.gains:
+            return "skipped", nothing
+        out, problems = {}, []
+        for design, gains in self.gains.items():
+            out[design], found = one(design, gains)
+            problems += found
+        self.summary[key] = out
+        return ("failed", "; ".join(problems)) if problems else ("ok", "")
+
+    def _certificate(self) -> tuple[str, str]:
+        return self._design_stage("certificate", self._certify, "no design to certify")
+
+    def _certify(self, design: str, gains: list[float]) -> tuple[dict, list[str]]:
+        cert = _certificate_dict(self.problem, self._loop_model(), gains, design)
+        return cert, [] if cert.get("certified") else [f"{design}: {cert.get('status', 'not certified')}"]
+
+    def _vehicle(self) -> tuple[str, str]:
+        return self._design_stage("vehicle", self._vehicle_one, "no design to put on the vehicle")
+
+    def _vehicle_one(self, design: str, gains: list[float]) -> tuple[dict, list[str]]:
+        from ..vehicle import vehicle_study
+
+        study = vehicle_study(self.problem, gains=gains, design=design)
+        result = study.to_dict()
+        sub = "" if design == "analytic" else design
+        names = study.write_figures(self.figures_dir / sub if sub else self.figures_dir)
+        for stem in dict.fromkeys(Path(n).stem for n in names):
+            self._register(stem, "vehicle", f"Vehicle ({study.form}), {design} gains: {stem.replace('_', ' ')}", names, sub)
+        if "failures" in result:  # the vehicle study's own verdict (stability, certificate, nonlinear check)
+            return result, [f"{design}: {f}" for f in result["failures"]]
+        problems = [] if result["certificate"].get("certified") else [f"{design}: vehicle loop {result['certificate'].get('status', 'not certified')}"]
+        failing = [name for name, r in result["nonlinear"].items() if not r.get("passed")]
+        if failing:
+            problems.append(f"{design}: nonlinear module check failed ({', '.join(failing)})")
+        return result, problems
+
+    def _sweep(self) -> tuple[str, str]:
+        if "sweep" not in self.problem.document:
+            return "skipped", "the problem has no [sweep] table"
+        from ..sweep import run_sweep, sweep_grid
+        from ..sweep._plots import HEATMAPS, heatmaps
+
+        opts = self.sweep_options
+        db = self.out / "sweep.sqlite"
+        if db.exists() and not opts.resume:
+            # A run recomputes its whole output directory; --resume keeps the stored points instead.
+            db.unlink()
+        grid = sweep_grid(self.problem)
+        bar = None
+        if self.progress.tty:
+            from tqdm import tqdm
+
+            tqdm.monitor_interval = 0  # no monitor thread: the local pool forks
+            bar = tqdm(total=grid.size, unit="pt", file=self.progress.stream, desc="sweep", leave=False)
+        try:
+            result = run_sweep(self.problem, self.out, executor=opts.executor, workers=opts.workers, scheduler=opts.scheduler,
+                               resume=opts.resume, progress=bar.update if bar is not None else None, plots=False)
+        finally:
+            if bar is not None:
+                bar.close()
+        out = result.to_dict()
+        self.summary["sweep"] = out
+        names = heatmaps(result.database, grid, self.problem, self.figures_dir)
+        titles = {column: title for column, title, _ in HEATMAPS}
+        for stem in dict.fromkeys(Path(n).stem for n in names):
+            self._register(stem, "sweep", f"Sweep heatmap: {titles.get(stem.removeprefix('heatmap_'), stem)}", names)
+        counts = ", ".join(f"{v} {k}" for k, v in out["status_counts"].items())
+        if out["status"] != "complete":
+            return "failed", f"incomplete: {counts}"
+        return "ok", f"{out['points']} points ({counts})"
+
+
+def _certificate_dict(problem: Problem, model, gains: list[float], design: str) -> dict:
+    """The certificate job's result for one design; the decay-rate LMI alone where that job is not installed."""
+    try:
+        from .certify import certificate_study
+    except ImportError:
+        from ..certify import certify_decay_rate
+
+        result = certify_decay_rate(model.closed_loop(gains).A).to_dict()
+        result["scope"] = "decay rate only (maglev_opt.jobs.certify is not installed: no H-inf or robust certificate)"
+        return result
+    return certificate_study(problem, gains, design=design).to_dict()
+
+
+def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress: Progress | None = None) -> dict:
+    """Run every stage for ``problem`` into ``out_dir`` and write summary.json, figures/ and report.html.
+
+    Parameters
+    ----------
+    problem
+        The validated problem (``problem.toml`` in ``out_dir`` is its exact text, overrides applied).
+    out_dir
+        Result directory, created if needed.
+    sweep
+        Executor options for the sweep stage (used only when the problem has a ``[sweep]`` table).
+    progress
+        Stage lines on stderr (default); pass ``Progress(name, stream)`` to redirect them.
+
+    Returns
+    -------
+    dict
+        The summary as written to summary.json: ``exit_code`` 0 when every design is verified and certified,
+        1 for a design failure (and 2 when a stage rejected its input), every stage's status and result.
+    """
+    return RunStudy(problem, out_dir, sweep=sweep, progress=progress).run()

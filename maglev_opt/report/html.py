@@ -1,0 +1,431 @@
+"""report.html: one self-contained page (SVG figures inline) built from the same dict that summary.json holds.
+
+Every number on the page is looked up in that dict by its path and printed in
+the problem's display units; its element carries the path, the unit it is
+printed in and the SI unit of the stored value (``data-path``, ``data-unit``,
+``data-si``), so a reader, or a test, can check each one against summary.json.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from html import escape
+from pathlib import Path
+from types import SimpleNamespace
+
+from .text import Display
+
+#: Sections of the page in order: (id, heading). Tests check that each is present.
+SECTIONS = (
+    ("summary", "Summary"),
+    ("problem", "Problem"),
+    ("slips", "Worksheet slips and corrections"),
+    ("gains", "Gains: closed form against tuned"),
+    ("constraints", "Constraints"),
+    ("robustness", "Robustness"),
+    ("certificate", "Certificates"),
+    ("responses", "Responses"),
+    ("vehicle", "Vehicle"),
+    ("sweep", "Sweep"),
+    ("files", "Output files"),
+)
+
+STYLE = """
+body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222;line-height:1.4}
+h1{font-size:1.6em;margin-bottom:.2em}h2{border-bottom:2px solid #ddd;padding-bottom:.2em;margin-top:2em}h3{margin-bottom:.3em}
+table{border-collapse:collapse;margin:.6em 0 1em;font-size:.92em}th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top}
+th{background:#f3f3f3}td.n,span.num{font-variant-numeric:tabular-nums;white-space:nowrap}
+.ok{color:#176b2c;font-weight:600}.failed,.error{color:#b00020;font-weight:600}.skipped{color:#777}
+.banner{padding:.6em 1em;border-radius:6px;margin:1em 0;font-weight:600}.banner.ok{background:#e6f4ea}.banner.failed{background:#fdecea}
+tr.violated td{background:#fdecea}tr.active td{background:#fff8e1}
+figure{margin:1em 0 2em}figure svg{max-width:100%;height:auto;display:block}figcaption{font-size:.9em;color:#444;margin-top:.3em}
+code{background:#f5f5f5;padding:0 .2em}.na{color:#999}
+"""
+
+_DEG = 180.0 / math.pi
+ANGLES = ("theta", "psi", "phi")
+
+
+class Numbers:
+    """Looks numbers up in the summary by path and formats them in display units, tagged for checking."""
+
+    def __init__(self, summary: dict):
+        self.summary = summary
+        self.units = SimpleNamespace(**summary["problem"]["display"])
+        self.show = Display(self.units)
+
+    def get(self, path: str):
+        node = self.summary
+        for part in path.split("/"):
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    return None
+                node = node[int(part)]
+            elif isinstance(node, dict):
+                if part not in node:
+                    return None
+                node = node[part]
+            else:
+                return None
+        return node
+
+    def _format(self, v: float, kind: str, digits: int | None) -> tuple[str, str, str, str, int]:
+        """(number, unit label, pint unit of the number, SI unit of v, significant digits)."""
+        u = self.units
+        via_display = {"length": ("m", u.length, self.show.length, 6), "force": ("N", u.force, self.show.force, 6),
+                       "ampere_turns": ("A", u.ampere_turns, self.show.ampere_turns, 6), "mass": ("kg", u.mass, self.show.mass, 6),
+                       "stiffness": ("N/m", f"{u.force}/{u.gain_length}", self.show.stiffness, 7),
+                       "current_gain": ("N/A", f"{u.force}/{u.ampere_turns}", self.show.current_gain, 7),
+                       "kf": ("A/m", f"{u.ampere_turns}/{u.gain_length}", self.show.kf, 6)}
+        if kind in via_display:
+            si, unit, fmt, n = via_display[kind]
+            number = fmt(v).split(" ", 1)[0]
+            return number, unit, unit, si, n
+        n = digits or 4
+        scaled = {"deg": ("rad", "deg", "deg", v * _DEG), "ms": ("s", "ms", "ms", v * 1e3),
+                  "Hz": ("rad/s", "Hz", "Hz", v / (2 * math.pi)), "km/h": ("m/s", "km/h", "km/hour", v * 3.6)}
+        if kind in scaled:
+            si, label, unit, x = scaled[kind]
+            return f"{x:.{n}g}", label, unit, si, n
+        # Everything else is printed in its SI unit (kind is that unit; "1" for a plain number).
+        return f"{v:.{n}g}", "" if kind == "1" else kind, "" if kind == "1" else kind, "" if kind == "1" else kind, n
+
+    def __call__(self, path: str, kind: str, digits: int | None = None) -> str:
+        v = self.get(path)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return '<span class="na">n/a</span>' if v is None else escape(str(v))
+        number, label, unit, si, n = self._format(float(v), kind, digits)
+        text = f"{number} {label}".strip()
+        return (f'<span class="num" data-path="{escape(path)}" data-unit="{escape(unit)}" data-si="{escape(si)}" '
+                f'data-digits="{n}">{escape(text)}</span>')
+
+    def text(self, path: str, css: bool = False) -> str:
+        """A string or flag from the summary, tagged with its path (``css``: coloured by status)."""
+        v = self.get(path)
+        if v is None:
+            return '<span class="na">n/a</span>'
+        shown = ("yes" if v else "no") if isinstance(v, bool) else str(v)
+        cls = f' class="{_status_class(shown)}"' if css else ""
+        return f'<span data-path="{escape(path)}" data-text="1"{cls}>{escape(shown)}</span>'
+
+
+def _status_class(status: str) -> str:
+    if status in ("ok", "optimal", "certified", "closed_form", "verified", "evaluated", "passed", "complete", "yes"):
+        return "ok"
+    if status in ("skipped", "n/a"):
+        return "skipped"
+    return "failed"
+
+
+def _table(headers: list[str], rows: list[list[str]], row_classes: list[str] | None = None) -> str:
+    head = "".join(f"<th>{escape(h)}</th>" for h in headers)
+    body = []
+    for i, row in enumerate(rows):
+        cls = f' class="{row_classes[i]}"' if row_classes and row_classes[i] else ""
+        body.append(f"<tr{cls}>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>")
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _pairs(rows: list[tuple[str, str]]) -> str:
+    return "<table><tbody>" + "".join(f"<tr><th>{escape(k)}</th><td>{v}</td></tr>" for k, v in rows) + "</tbody></table>"
+
+
+def _svg(path: Path) -> str:
+    """An SVG file's markup for inlining: without its XML declaration and DOCTYPE (invalid inside HTML)."""
+    text = path.read_text(encoding="utf-8")
+    text = re.sub(r"<\?xml[^>]*\?>", "", text)
+    text = re.sub(r"<!DOCTYPE[^>]*>", "", text, flags=re.S)
+    return text.strip()
+
+
+class _Page:
+    def __init__(self, summary: dict, out_dir: Path):
+        self.s = summary
+        self.out = out_dir
+        self.n = Numbers(summary)
+
+    def figures(self, stage: str) -> str:
+        parts = []
+        for f in self.s.get("figures", []):
+            if f["stage"] != stage or "svg" not in f or not (self.out / f["svg"]).exists():
+                continue
+            parts.append(f'<figure id="fig-{escape(f["name"])}" data-figure="{escape(f["name"])}">{_svg(self.out / f["svg"])}'
+                         f'<figcaption>{escape(f["caption"])}</figcaption></figure>')
+        return "".join(parts)
+
+    def stage_note(self, stage: str) -> str:
+        st = self.s["stages"].get(stage)
+        if not st:
+            return f'<p class="skipped">stage {escape(stage)} did not run</p>'
+        msg = f": {escape(st['message'])}" if st.get("message") else ""
+        return f'<p>Stage <b>{escape(stage)}</b>: {self.n.text(f"stages/{stage}/status", css=True)}{msg}</p>'
+
+    # ------------------------------------------------------------------ sections
+    def summary(self) -> str:
+        n, s = self.n, self.s
+        status = s["status"]
+        verdict = ("every design verified and certified" if status == "verified"
+                   else "at least one design is not verified, not certified or unstable (exit code 1); the numbers below say which")
+        rows = [[escape(name), n.text(f"stages/{name}/status", css=True), n(f"stages/{name}/seconds", "s", 3), escape(st.get("message", ""))]
+                for name, st in s["stages"].items()]
+        return (f'<div class="banner {_status_class(status)}">Status: {n.text("status")}, exit code {n("exit_code", "1")}: {escape(verdict)}</div>'
+                + _table(["stage", "status", "time", "message"], rows)
+                + f"<p>Whole run: {n('seconds', 's', 3)}.</p>")
+
+    def problem(self) -> str:
+        n, p = self.n, "problem"
+        rows = [("name", n.text(f"{p}/name")), ("title", n.text(f"{p}/title")), ("file", n.text(f"{p}/source")),
+                ("mode", n.text(f"{p}/mode")), ("digest (file with overrides)", n.text(f"{p}/digest"))]
+        a = "analytic"
+        plant = [("mass", n(f"{a}/plant/mass", "mass")), ("Kz (stiffness)", n(f"{a}/plant/stiffness", "stiffness")),
+                 ("KIc (current gain)", n(f"{a}/plant/current_gain", "current_gain")), ("nominal gap", n(f"{a}/plant/gap", "length")),
+                 ("nominal ampere-turns", n(f"{a}/plant/ampere_turns", "ampere_turns")), ("lift force", n(f"{a}/plant/force", "force")),
+                 ("plant from", n.text(f"{a}/plant/derivation"))]
+        spec = [("damping", n(f"{a}/spec/damping", "1", 6)),
+                ("bandwidth", f"{n(f'{a}/spec/bandwidth', 'Hz', 6)} = {n(f'{a}/spec/bandwidth', 'rad/s', 6)}"),
+                ("coil time constant", n(f"{a}/loop/coil_time_constant", "ms")),
+                ("sensor bandwidth", n(f"{a}/loop/sensor_bandwidth", "Hz")), ("loop delay", n(f"{a}/loop/delay", "ms")),
+                ("loop states", escape(", ".join(n.get(f"{a}/loop/states") or [])))]
+        sc = f"{p}/scenarios"
+        scen = [("gust force", f"{n(f'{sc}/gust/force', 'force')} for {n(f'{sc}/gust/horizon', 's')}"),
+                ("descent", f"{n(f'{sc}/descent/drop', 'length')} over {n(f'{sc}/descent/duration', 's')} (simulated {n(f'{sc}/descent/horizon', 's')})"),
+                ("step irregularity", f"{n(f'{sc}/step/height', 'length')} for {n(f'{sc}/step/horizon', 's')}"),
+                ("coil limit", n(f"{p}/limits/coil_ampere_turns", "ampere_turns"))]
+        unc = f"{p}/uncertainty"
+        models = [("mass factors", f"{n(f'{unc}/mass_min', '1')} to {n(f'{unc}/mass_max', '1')}"),
+                  ("Kz tolerance", n(f"{unc}/stiffness", "1")), ("KIc tolerance", n(f"{unc}/current_gain", "1"))]
+        return ("<h3>Study</h3>" + _pairs(rows) + "<h3>Plant (one magnet loop)</h3>" + _pairs(plant)
+                + "<h3>Specification and loop dynamics</h3>" + _pairs(spec) + "<h3>Scenarios and limits</h3>" + _pairs(scen)
+                + "<h3>Model set of the tuning (factors of the nominal plant)</h3>" + _pairs(models))
+
+    def slips(self) -> str:
+        n = self.n
+        rows = [[n(f"slips/{i}/slip", "1"), escape(sl["worksheet"]), n.text(f"slips/{i}/corrected"),
+                 escape(sl["correction"] or "-")] for i, sl in enumerate(self.s["slips"])]
+        notes = "".join(f"<li>{escape(t)}</li>" for t in (n.get("analytic/notes") or []))
+        mode = n.get("problem/mode")
+        lead = ("Physics mode corrects slips 1, 2 and 4; slips 3 and 5 are noted (the numbers use part 2.5 and Kv = 2/wz)."
+                if mode == "physics" else "Worksheet mode reproduces the printed numbers, slips included; nothing is corrected.")
+        return (f"<p>{escape(lead)}</p>" + _table(["slip", "in the worksheet", "corrected here", "correction applied"], rows)
+                + (f"<h3>Notes</h3><ul>{notes}</ul>" if notes else ""))
+
+    def gains(self) -> str:
+        n = self.n
+        units = {"Ka": "s^2", "Kv": "s", "Ki": "1/s"}
+        rows = [[k, n(f"analytic/gains/{k}", u, 6), n(f"tune/gains/{k}", u, 6)] for k, u in units.items()]
+        rows.append(["Kf", n("analytic/gains/Kf", "kf"), n("tune/gains/Kf", "kf")])
+        rows.append(["omega_z (double zero)", n("analytic/gains/omega_z", "rad/s", 6), n("tune/gains/omega_z", "rad/s", 6)])
+        rows.append(["spectral abscissa (nominal)", n("analytic/spectral_abscissa", "rad/s", 6), n("tune/nominal/spectral_abscissa", "rad/s", 6)])
+        table = _table(["gain", "closed form", f"tuned ({n.get('tune/status') or 'not run'})"], rows)
+        peaks = []
+        for name in ("gust", "descent", "step", "combined"):
+            a, t = f"analytic/scenarios/{name}", f"tune/nominal/scenarios/{name}"
+            peaks.append([name, n(f"{a}/peak_gap_error", "length"), n(f"{t}/peak_gap_error", "length"),
+                          n(f"{a}/peak_coil_current", "ampere_turns"), n(f"{t}/peak_coil_current", "ampere_turns")])
+        return (self.stage_note("tune") + table + "<h3>Peaks on the nominal plant (exact responses)</h3>"
+                + _table(["scenario", "gap error, closed form", "gap error, tuned", "coil, closed form", "coil, tuned"], peaks))
+
+    def constraints(self) -> str:
+        n = self.n
+        cons = n.get("tune/constraints") or []
+        if not cons:
+            return self.stage_note("tune") + "<p>No constraints were evaluated (the tuner did not return a design).</p>"
+        rows, classes = [], []
+        for i, c in enumerate(cons):
+            kind, digits = _constraint_kind(c["name"])
+            base = f"tune/constraints/{i}"
+            rows.append([escape(c["name"]), n(f"{base}/value", kind, digits), escape("<=" if c.get("sense") == "upper" else ">="),
+                         n(f"{base}/bound", kind, digits), n(f"{base}/nlp_value", kind, digits), n(f"{base}/model", "1"),
+                         n.text(f"{base}/active"), n.text(f"{base}/satisfied", css=True)])
+            classes.append("violated" if not c.get("satisfied") else ("active" if c.get("active") else ""))
+        objective = n.get("tune/objective_name") or ""
+        # Peak objectives are lengths or ampere-turns; the others (ISE, decay rate) are printed in SI.
+        objective_kind = {"peak_gap_gust": "length", "peak_coil_combined": "ampere_turns"}.get(objective, "1")
+        solver = [("status", n.text("tune/status", css=True)),
+                  (f"objective ({objective or 'as posed'}, independent check)", n("tune/objective", objective_kind, 6)),
+                  ("closed-form mode", n.text("tune/closed_form_mode")), ("IPOPT return status", n.text("tune/solver/return_status")),
+                  ("iterations", n("tune/solver/iterations", "1")), ("solve time", n("tune/solver/solve_time_s", "s", 3)),
+                  ("build time", n("tune/solver/build_time_s", "s", 3))]
+        return (self.stage_note("tune") + "<p>Each limit re-evaluated independently after the solve (exact responses over the full "
+                "horizons, Hamiltonian H-inf for Ms, refined Nyquist crossings for the margins) at every model of the set; the "
+                "worst model is shown. Active: the NLP holds the limit at its bound. Red rows are violated.</p>"
+                + _table(["limit", "value (worst model)", "", "bound", "NLP value", "model", "active", "satisfied"], rows, classes)
+                + "<h3>Solver</h3>" + _pairs(solver))
+
+    def robustness(self) -> str:
+        n = self.n
+        fields = [("Ms = max |S|", "Ms", "1"), ("at", "Ms_frequency", "rad/s"), ("lower gain margin", "gain_margin_lower", "1"),
+                  ("upper gain margin", "gain_margin_upper", "1"), ("phase margin", "phase_margin", "deg"),
+                  ("gain crossover", "crossover_frequency", "rad/s"), ("delay margin", "delay_margin", "ms")]
+        rows = [[label, n(f"robustness/analytic/{key}", kind), n(f"robustness/tuned/{key}", kind), n(f"tune/robustness/{key}", kind)]
+                for label, key, kind in fields]
+        return (self.stage_note("robustness") + "<p>Loop broken at the magnet's ampere-turns (the one physical actuator). "
+                "A gain margin shown n/a does not exist (no phase crossover on that side).</p>"
+                + _table(["", "closed form (nominal)", "tuned (nominal)", "tuned (worst model)"], rows) + self.figures("robustness"))
+
+    def certificate(self) -> str:
+        n = self.n
+        certs = n.get("certificate") or {}
+        parts = [self.stage_note("certificate")]
+        for design in certs:
+            b = f"certificate/{design}"
+            rows = [("status", n.text(f"{b}/status", css=True)), ("certified", n.text(f"{b}/certified")),
+                    ("certified decay rate", n(f"{b}/decay_rate", "1/s", 6)), ("spectral abscissa", n(f"{b}/spectral_abscissa", "rad/s", 6)),
+                    ("verification", f"{n.text(f'{b}/verification/method')}, passed {n.text(f'{b}/verification/passed')}, "
+                                     f"margin {n(f'{b}/verification/margin', '1')}"),
+                    ("solver", f"{n.text(f'{b}/solver/name')} {n.text(f'{b}/solver/status')} in {n(f'{b}/solver/time_s', 's', 3)}")]
+            for key, unit in (("gust_to_gap", "m/N"), ("guideway_to_coil", "A/m")):
+                if n.get(f"{b}/hinf/{key}") is not None:
+                    rows.append((f"H-inf {key.replace('_', ' ')}", f"bound {n(f'{b}/hinf/{key}/bound', unit)}, "
+                                                                   f"exact {n(f'{b}/hinf/{key}/exact', unit)}"))
+            if isinstance(n.get(f"{b}/robust"), dict):
+                r = f"{b}/robust"
+                rows.append(("robust decay rate over the box", f"{n.text(f'{r}/status', css=True)}, "
+                             f"{n(f'{r}/decay_rate', '1/s', 6)} on {n(f'{r}/n_vertices', '1')} vertices"))
+                rows.append(("uncertainty box (factors)", self._box(f"{r}/box/factors")))
+                lb = f"{r}/largest_box"
+                if isinstance(n.get(lb), dict):
+                    found = n.get(f"{lb}/scale") is not None and isinstance(n.get(f"{lb}/box/factors"), dict)
+                    rows.append(("largest certifiable box", n.text(f"{lb}/status", css=True) + (
+                        f": scale {n(f'{lb}/scale', '1')} of the problem's box, factors {self._box(f'{lb}/box/factors')}" if found else "")))
+            if n.get(f"{b}/failed"):
+                rows.append(("failed", escape(", ".join(map(str, n.get(f"{b}/failed"))))))
+            for key in ("scope", "reason"):
+                if n.get(f"{b}/{key}"):
+                    rows.append((key, n.text(f"{b}/{key}")))
+            parts.append(f"<h3>{escape(design)} design</h3>" + _pairs(rows))
+        return "".join(parts)
+
+    def _box(self, path: str) -> str:
+        factors = self.n.get(path) or {}
+        return "; ".join(f"{escape(k)} {self.n(f'{path}/{k}/0', '1')} to {self.n(f'{path}/{k}/1', '1')}"
+                         for k, v in factors.items() if isinstance(v, list) and len(v) == 2)
+
+    def _generic(self, path: str, v) -> str:
+        """A value of a structure this page does not know field by field: SI numbers as stored."""
+        if isinstance(v, dict):
+            return "; ".join(f"{escape(k)} {self._generic(f'{path}/{k}', x)}" for k, x in v.items())
+        if isinstance(v, list):
+            if len(v) > 8:
+                return f"{len(v)} entries (see summary.json)"
+            return ", ".join(self._generic(f"{path}/{i}", x) for i, x in enumerate(v))
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return self.n(path, "1", 4)
+        return self.n.text(path)
+
+    def responses(self) -> str:
+        return (self.stage_note("analytic") + self.figures("analytic") + self.figures("tune"))
+
+    def vehicle(self) -> str:
+        n = self.n
+        parts = [self.stage_note("vehicle")]
+        for design, v in (n.get("vehicle") or {}).items():
+            b = f"vehicle/{design}"
+            sa = f"{b}/stability/spectral_abscissa" if isinstance(v.get("stability"), dict) else f"{b}/spectral_abscissa"
+            rows = [("verdict", n.text(f"{b}/status", css=True)), ("form", n.text(f"{b}/form")), ("states", n(f"{b}/states", "1")),
+                    ("spectral abscissa", n(sa, "rad/s", 6)),
+                    ("certificate", f"{n.text(f'{b}/certificate/status', css=True)}, decay rate {n(f'{b}/certificate/decay_rate', '1/s', 6)}")]
+            if v.get("lift"):
+                rows.append(("heave per unit gap shift", f"{n(f'{b}/lift/heave_per_gap', '1', 6)} (1/cos cant = {n(f'{b}/lift/expected_heave_per_gap', '1', 6)})"))
+            rows += [("failure", n.text(f"{b}/failures/{i}")) for i in range(len(v.get("failures") or []))]
+            parts.append(f"<h3>{escape(design)} gains</h3>" + _pairs(rows))
+            motions = v.get("motions") or {}
+            if motions:
+                mrows = []
+                units = (v.get("units") or {}).get("motions") or {}
+                for scen, m in motions.items():
+                    # Each motion in its unit from the vehicle's units map: angles (rad) in degrees, the rest lengths.
+                    cells = [f"{escape(k)} {n(f'{b}/motions/{scen}/{k}/peak', 'deg' if units.get(k, 'rad' if k in ANGLES else 'm') == 'rad' else 'length')} at "
+                             f"{n(f'{b}/motions/{scen}/{k}/time', 's')}" for k in m]
+                    mrows.append([escape(scen), "; ".join(cells)])
+                parts.append("<h4>Body motion (peak |value|)</h4>" + _table(["scenario", "peaks"], mrows))
+            else:
+                parts.append("<p>No body responses: the vehicle loop is not stable, so they would diverge.</p>")
+            nl = v.get("nonlinear") or {}
+            if nl:
+                nrows = [[escape(scen), n(f"{b}/nonlinear/{scen}/min_gap", "length"), n(f"{b}/nonlinear/{scen}/peak_coil_current", "ampere_turns"),
+                          n.text(f"{b}/nonlinear/{scen}/saturated"), n.text(f"{b}/nonlinear/{scen}/passed", css=True),
+                          escape(r.get("failure") or "")] for scen, r in nl.items()]
+                parts.append("<h4>One module on the nonlinear magnet</h4>"
+                             + _table(["scenario", "min gap", "peak coil", "saturated", "passed", "failure"], nrows))
+            ride = (v.get("ride") or {}).get("module")
+            if ride:
+                r = f"{b}/ride/module"
+                parts.append(f"<h4>Ride quality at {n(f'{r}/speed', 'km/h')} (module)</h4>" + _pairs([
+                    ("RMS gap error", f"{n(f'{r}/exact/rms_gap_error', 'length')} (Monte Carlo {n(f'{r}/monte_carlo/rms_gap_error', 'length')})"),
+                    ("RMS coil current", f"{n(f'{r}/exact/rms_coil_current', 'ampere_turns')} (Monte Carlo {n(f'{r}/monte_carlo/rms_coil_current', 'ampere_turns')})"),
+                    ("RMS acceleration", n(f"{r}/exact/rms_acceleration", "m/s^2")),
+                    ("Wk-weighted RMS acceleration", f"{n(f'{r}/exact/weighted_rms_acceleration', 'm/s^2')}: {n.text(f'{r}/comfort/reaction')} (ISO 2631-1)")]))
+        return "".join(parts) + self.figures("vehicle")
+
+    def sweep(self) -> str:
+        n = self.n
+        if not n.get("problem/has_sweep"):
+            return self.stage_note("sweep") + "<p>This problem has no <code>[sweep]</code> table.</p>"
+        rows = [("status", n.text("sweep/status", css=True)), ("points", n("sweep/points", "1")), ("computed", n("sweep/computed", "1")),
+                ("resumed", n("sweep/skipped", "1")), ("time", n("sweep/seconds", "s", 3))]
+        for i, axis in enumerate(n.get("sweep/grid/axes") or []):
+            rows.append((f"axis {i + 1}: {axis['key']}", f"{n(f'sweep/grid/axes/{i}/points', '1')} points from "
+                         f"{self._axis(i, 'from', axis)} to {self._axis(i, 'to', axis)}"))
+        for k in (n.get("sweep/status_counts") or {}):
+            rows.append((f"points {k}", n(f"sweep/status_counts/{k}", "1")))
+        return self.stage_note("sweep") + _pairs(rows) + self.figures("sweep")
+
+    def _axis(self, i: int, end: str, axis: dict) -> str:
+        kind = {"mass": "mass", "nominal_gap": "length", "nominal_ampere_turns": "ampere_turns", "stiffness": "stiffness",
+                "current_gain": "current_gain", "cant_angle": "deg"}.get(axis["key"], axis.get("unit") or "1")
+        return self.n(f"sweep/grid/axes/{i}/{end}", kind)
+
+    def files(self) -> str:
+        items = [("report.html", "this page (figures inline)"), ("summary.json", "every number above, SI, with a units map"),
+                 ("problem.toml", "the exact problem, --set overrides applied"), ("figures/", "each figure as PNG and SVG")]
+        if self.n.get("problem/has_sweep"):
+            items += [("sweep.sqlite", "the sweep, one row per point"), ("sweep.csv", "the same table as CSV")]
+        names = sorted(f.get("png", "") for f in self.s.get("figures", []))
+        return (_table(["file", "content"], [[f"<code>{escape(a)}</code>", escape(b)] for a, b in items])
+                + "<p>Figures: " + ", ".join(f"<code>{escape(x)}</code>" for x in names if x) + "</p>")
+
+
+def _constraint_kind(name: str) -> tuple[str, int | None]:
+    """Display kind of a tuner limit from its name (the tuner names each row by what it bounds)."""
+    if "gap" in name:
+        return "length", None
+    if "coil" in name or "current" in name:
+        return "ampere_turns", None
+    if "phase margin" in name:
+        return "deg", 4
+    if "delay margin" in name:
+        return "ms", 4
+    if "decay" in name:
+        return "1/s", 5
+    return "1", 5
+
+
+def render(summary: dict, out_dir: Path) -> str:
+    """The whole page as a string; figures are read from ``out_dir`` (SVG inlined)."""
+    page = _Page(summary, Path(out_dir))
+    p = summary["problem"]
+    body = [f"<h1>maglev-opt: {escape(p['name'])}</h1><p>{escape(p.get('title') or '')}</p>",
+            "<nav>" + " | ".join(f'<a href="#{sid}">{escape(title)}</a>' for sid, title in SECTIONS) + "</nav>"]
+    for sid, title in SECTIONS:
+        body.append(f'<section id="{sid}"><h2>{escape(title)}</h2>{getattr(page, sid)()}</section>')
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>maglev-opt report: {escape(p['name'])}</title><style>{STYLE}</style></head><body>"
+            + "\n".join(body) + "</body></html>\n")
+
+
+def write_report(summary: dict, out_dir: Path) -> Path:
+    """Write ``out_dir``/report.html from the summary dict (the one written to summary.json)."""
+    import json
+
+    from ..jobs.run import _finite
+
+    # Render from the JSON round trip, so the page shows exactly what summary.json holds (NaN/inf as n/a).
+    data = json.loads(json.dumps(_finite(summary)))
+    path = Path(out_dir) / "report.html"
+    path.write_text(render(data, out_dir), encoding="utf-8")
+    return path
+
+
+__all__ = ["SECTIONS", "Numbers", "render", "write_report"]
