@@ -52,7 +52,8 @@ def heatmaps(db: Path, grid: SweepGrid, problem, out: Path) -> list[str]:
             u1, f1 = _display(problem, ax1.key)
             fig, ax = plt.subplots(figsize=(6.4, 4.8))
             x, y = f0(ax0.values), f1(ax1.values)
-            mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="viridis")
+            mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="viridis",
+                                 rasterized=True)  # a 50 x 50 mesh as SVG vectors was 0.5 MB a figure
             fig.colorbar(mesh, ax=ax, label=f"{column} [{unit}]")
             if column == "cf_combined_peak_coil_current" and np.isfinite(Z).any():
                 limit = problem.limits.coil_ampere_turns
