@@ -349,7 +349,7 @@ def _chromium() -> str | None:
     env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
     for cmd in (["apt-get", "install", "-y", "-q", "chromium"], ["apt-get", "update", "-q"], ["apt-get", "install", "-y", "-q", "chromium"]):
         try:
-            subprocess.run(cmd, env=env, capture_output=True, timeout=900, check=False)
+            subprocess.run(cmd, env=env, capture_output=True, timeout=600, check=False)
         except (OSError, subprocess.TimeoutExpired):
             return None
         found = shutil.which("chromium") or shutil.which("chromium-browser")

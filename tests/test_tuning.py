@@ -64,7 +64,7 @@ def test_infeasible_spec_exits_1(tmp_path, capsys):
     captured = capsys.readouterr()
     assert code == 1
     r = json.loads(captured.out)
-    assert r["status"] in ("infeasible", "iteration_limit", "not_verified", "failed")
+    assert r["status"] == "infeasible" and r["solver"]["return_status"] == "Infeasible_Problem_Detected"
     assert r["constraints"], "the violated limits are listed with their values"
     assert r["status"] != "optimal" and "design failure" in captured.err
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == r["status"]  # nothing computed is lost
