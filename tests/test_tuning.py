@@ -147,3 +147,42 @@ def test_worksheet_closed_form_breaks_limits_the_tuned_design_meets(worksheet_tu
     assert robustness(model.loop_gain([a["Ka"], a["Kv"], a["Ki"], a["Kf"]], plant)).Ms == pytest.approx(ms["value"], rel=1e-9)
     for stem in ("design_comparison", "bode", "nyquist"):
         assert (out / f"{stem}.png").stat().st_size > 10_000
+
+
+@pytest.fixture(scope="module")
+def worksheet_tuner():
+    return Tuner(load_problem(ROOT / "problems" / "worksheet.toml"))
+
+
+def test_cached_solver_bounds_follow_the_tightening(worksheet_tuner):
+    """A solver cached for a selection must not keep the bounds of an earlier tightening."""
+    tu = worksheet_tuner
+    ref = tu._reference(tu.model.plant)
+    params = tu._parameters(tu.model.plant, ref)
+    x0 = tu._screen(params, 1)[0]
+    values = tu._all_rows(x0, params)
+    selection = tu._select(tu._closeness(values, x0))
+    tu._tightening = {}
+    _, _, ub_plain, layout = tu._solver_for(selection, warm=False)
+    tu._tightening = {"peak coil current, step": 0.9}
+    _, _, ub_tight, _ = tu._solver_for(selection, warm=False)
+    tu._tightening = {}
+    step = [g for g in tu._rows.groups if g.name == "peak coil current, step"][0]
+    in_step = np.array([step.start <= k < step.stop for _, k, _ in layout])
+    assert in_step.any()
+    assert np.allclose(ub_plain[in_step], 1.0) and np.allclose(ub_tight[in_step], 0.9)
+    assert np.array_equal(ub_plain[~in_step], ub_tight[~in_step])
+
+
+def test_tightening_is_set_from_the_samples_shortfall_not_compounded(worksheet_tuner):
+    from maglev_opt.design.tuning import TuneResult
+
+    tu = worksheet_tuner
+    tu._tightening = {"peak coil current, step": 0.944}
+    violated = {"name": "peak coil current, step", "value": 15200.0, "nlp_value": 0.944 * 15000.0, "bound": 15000.0,
+                "sense": "upper", "satisfied": False}
+    result = TuneResult(TuneStatus.NOT_VERIFIED, None, None, [violated], {}, {}, {}, [])
+    assert tu._tighten(result)
+    expected = 0.944 * 15000.0 / 15200.0 * (1 - 0.2 * tu.spec.verify_tolerance)
+    assert tu._tightening["peak coil current, step"] == pytest.approx(expected, rel=1e-12)
+    tu._tightening = {}

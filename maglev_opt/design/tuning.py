@@ -229,14 +229,25 @@ class Tuner:
             raise DesignFailure(f"the objective {objective!r} is zero or undefined at the closed form, so it cannot be scaled")
 
     def _solver_for(self, selection: dict[int, np.ndarray], warm: bool):
-        """IPOPT on the selected rows of each model (cached per selection); the SX rows are reused as they are."""
+        """(IPOPT on the selected rows of each model, lbg, ubg, layout).
+
+        The solver is cached per selection; the bounds are recomputed on every call, because
+        the tightening learnt from the check changes them without changing the rows.
+        """
         key = (tuple((i, idx.tobytes()) for i, idx in sorted(selection.items())), warm)
-        if key in self._solvers:
-            return self._solvers[key]
+        if key not in self._solvers:
+            if len(self._solvers) > 16:  # a long active-set history: keep memory bounded
+                self._solvers.clear()
+            self._solvers[key] = self._build_solver(selection, warm)
+        solver, pieces, layout = self._solvers[key]
+        lbg, ubg = self._row_bounds(pieces)
+        return solver, lbg, ubg, layout
+
+    def _build_solver(self, selection: dict[int, np.ndarray], warm: bool):
         X = ca.MX.sym("x", self._x.numel())
         P = ca.MX.sym("p", 10)
         kinds = self._rows.kinds
-        g, lbg, ubg = [], [], []
+        g, pieces = [], []  # pieces: (kind, row indices) in the order of g, for the bounds
         layout = []  # (model, row, sign) of every NLP row: carries multipliers from one selection to the next
         t_index = self._n_gain_vars
         for i, idx in sorted(selection.items()):
@@ -245,9 +256,10 @@ class Tuner:
             factors = ca.DM(self.all_factors[i])
             if np.all(kinds[idx] == ROUTH):
                 # Nothing of this model is near a limit but its stability: skip its responses.
+                routh = np.nonzero(kinds == ROUTH)[0]
                 g.append(self._rows.stability(X, P, factors))
-                lbg.append(np.full(g[-1].numel(), 1e-10)), ubg.append(np.full(g[-1].numel(), np.inf))
-                layout += [(i, int(k), 1) for k in np.nonzero(kinds == ROUTH)[0]]
+                pieces.append((ROUTH, routh))
+                layout += [(i, int(k), 1) for k in routh]
                 continue
             rows = self._rows.function(X, P, factors)[0]
             for kind in (PEAK, CEILING, FLOOR, ROUTH, EPIGRAPH):
@@ -255,22 +267,14 @@ class Tuner:
                 if len(chosen) == 0:
                     continue
                 r = rows[chosen.tolist()]
-                bound = self._bounds(chosen)
+                pieces.append((kind, chosen))
                 layout += [(i, int(k), 1) for k in chosen]
                 if kind == EPIGRAPH:
                     layout += [(i, int(k), -1) for k in chosen]
-                if kind == PEAK:
-                    g.append(r), lbg.append(-bound), ubg.append(bound)
-                elif kind == CEILING:
-                    g.append(r), lbg.append(np.full(len(chosen), -np.inf)), ubg.append(bound)
-                elif kind == FLOOR:
-                    g.append(r), lbg.append(1.0 / bound), ubg.append(np.full(len(chosen), np.inf))
-                elif kind == ROUTH:
-                    g.append(r), lbg.append(np.full(len(chosen), 1e-10)), ubg.append(np.full(len(chosen), np.inf))
-                else:
                     e = r / self._objective_scale
                     g.append(ca.vertcat(e - X[t_index], -e - X[t_index]))
-                    lbg.append(np.full(2 * len(chosen), -np.inf)), ubg.append(np.zeros(2 * len(chosen)))
+                else:
+                    g.append(r)
         objective = self.spec.objective
         if objective.startswith("peak"):
             f = X[t_index]
@@ -279,11 +283,24 @@ class Tuner:
         else:
             f = -X[-1]
         nlp = {"x": X, "p": P, "f": f, "g": ca.vertcat(*g)}
-        solver = (ca.nlpsol("tune", "ipopt", nlp, self._ipopt_options(warm)), np.concatenate(lbg), np.concatenate(ubg), layout)
-        if len(self._solvers) > 16:  # a long active-set history: keep memory bounded
-            self._solvers.clear()
-        self._solvers[key] = solver
-        return solver
+        return ca.nlpsol("tune", "ipopt", nlp, self._ipopt_options(warm)), pieces, layout
+
+    def _row_bounds(self, pieces) -> tuple[np.ndarray, np.ndarray]:
+        lbg, ubg = [], []
+        for kind, rows in pieces:
+            bound = self._bounds(rows)
+            n = len(rows)
+            if kind == PEAK:
+                lbg.append(-bound), ubg.append(bound)
+            elif kind == CEILING:
+                lbg.append(np.full(n, -np.inf)), ubg.append(bound)
+            elif kind == FLOOR:
+                lbg.append(1.0 / bound), ubg.append(np.full(n, np.inf))
+            elif kind == ROUTH:
+                lbg.append(np.full(n, 1e-10)), ubg.append(np.full(n, np.inf))
+            else:  # the epigraph pair e - t <= 0, -e - t <= 0
+                lbg.append(np.full(2 * n, -np.inf)), ubg.append(np.zeros(2 * n))
+        return np.concatenate(lbg), np.concatenate(ubg)
 
     def _bounds(self, rows: np.ndarray) -> np.ndarray:
         """Normalised bound of each row: 1, or tighter where the independent check found the samples optimistic."""
@@ -359,7 +376,16 @@ class Tuner:
             return self._solve_closed_form(plant, ref, params, warm_start)
         result = None
         self._tightening = dict(warm_start.get("tightening", {})) if warm_start else {}
-        for attempt, (x0, duals, selection) in enumerate(self._starts(params, warm_start)):
+        starts = self._starts(params, warm_start)
+        if warm_start is not None:
+            def fresh():
+                # A warm start that failed (a sweep stepping past a corner) falls back to screened
+                # starts, without the previous plant's tightening.
+                self._tightening.clear()
+                return [(x, None, None) for x in self._screen(params, self.spec.starts)]
+
+            starts = _then(starts, fresh)
+        for attempt, (x0, duals, selection) in enumerate(starts):
             for tighten in range(3):
                 candidate = self._solve_active_set(x0, duals, selection, plant, ref, params, attempt)
                 result = self._better(result, candidate)
@@ -367,7 +393,7 @@ class Tuner:
                     break
                 # The check found a limit the samples under-read: tightened, re-solve from here.
                 x0, duals, selection = np.array(candidate.warm_start["x"]), None, None
-            if result is not None and result.ok and self.spec.starts == 1:
+            if result is not None and result.ok and (self.spec.starts == 1 or warm_start is not None):
                 break
         return result
 
@@ -407,8 +433,11 @@ class Tuner:
         Starting IPOPT where the closed form breaks several limits at once often
         ended in local infeasibility; one evaluation of all rows per grid point is cheap.
         """
-        axes = [np.array([-0.5, 0.0, 0.5])] * (self._n_gain_vars - 2) + [np.array([-0.5, 0.5, 1.5]), np.array([-1.0, -0.5, 0.0])]
-        axes[0] = np.array([-0.5, 0.0, 0.5])
+        # Log factors on the closed form; each axis holds 0, so the closed form itself is one of the points.
+        # Ki up and Kf down are where the closed form's broken limits (coil, Ms) are repaired on this loop.
+        span = math.log(self.spec.gain_range)
+        axes = [np.array([-0.5, 0.0, 0.5])] * (self._n_gain_vars - 2) + [np.array([0.0, 0.75, 1.5]), np.array([-1.0, -0.5, 0.0])]
+        axes = [np.clip(a, -span, span) for a in axes]
         scored = []
         for point in np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T:
             x = self._initial_x(point)
@@ -448,6 +477,7 @@ class Tuner:
             selection = self._select(self._closeness(values, x0))
         total_time, total_iterations = 0.0, 0
         status, x_opt, sol, rounds = "not solved", x0, None, 0
+        wall_start = time.perf_counter()
         for rounds in range(1, self.spec.rounds + 1):
             solver, lbg, ubg, layout = self._solver_for(selection, warm=duals is not None)
             kwargs = dict(x0=x0, p=params, lbx=self._lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
@@ -482,8 +512,11 @@ class Tuner:
                      "layout": layout}
         else:
             status = "Active_Set_Did_Not_Settle"
+        # The rows at the reported point (after a failed round the loop left before evaluating them).
+        values = self._all_rows(x_opt, params)
         n_rows = int(sum(len(v) for v in selection.values()))
         info = {"iterations": total_iterations, "return_status": status, "solve_time_s": total_time,
+                "active_set_wall_time_s": time.perf_counter() - wall_start,  # incl. NLP builds and row evaluations
                 "build_time_s": self.build_time_s, "start": attempt, "rounds": rounds, "rows": n_rows,
                 "candidate_rows": int(self._rows.n_rows * len(self.all_factors))}
         warm = {"x": x_opt.tolist(), "selection": {str(i): v.tolist() for i, v in selection.items()},
@@ -491,7 +524,11 @@ class Tuner:
         if sol is not None:
             warm.update(lam_x=np.array(sol["lam_x"]).ravel().tolist(), lam_g=np.array(sol["lam_g"]).ravel().tolist(),
                         layout=[list(entry) for entry in layout])
-        objective_nlp = float(sol["f"]) * self._objective_scale if sol is not None else None
+        objective_nlp = None
+        if sol is not None:
+            # The NLP minimises -alpha for max_decay_rate: report the rate itself.
+            sign = -1.0 if self.spec.objective == "max_decay_rate" else 1.0
+            objective_nlp = sign * float(sol["f"]) * self._objective_scale
         return self._verify(x_opt, plant, ref, params, info, warm, objective_nlp, values)
 
     def _tighten(self, result: TuneResult) -> bool:
@@ -502,17 +539,27 @@ class Tuner:
             if nlp is None or not value or c["name"] not in {g.name for g in self._rows.groups}:
                 continue
             ratio = (nlp / value) if c["sense"] == "upper" else (value / nlp)
+            if c["name"] == "Ms":
+                ratio **= 2  # the rows are |S|^2 / Ms^2
             if 0 < ratio < 1:
-                self._tightening[c["name"]] = self._tightening.get(c["name"], 1.0) * ratio * (1 - 0.2 * self.spec.verify_tolerance)
-                changed = True
+                # nlp_value is read from the untightened rows, so ratio is the samples' own shortfall:
+                # the factor is set from it, never compounded with the previous one.
+                factor = min(self._tightening.get(c["name"], 1.0), ratio * (1 - 0.2 * self.spec.verify_tolerance))
+                changed = changed or factor < self._tightening.get(c["name"], 1.0)
+                self._tightening[c["name"]] = factor
         return changed
 
     def _better(self, a: TuneResult | None, b: TuneResult) -> TuneResult:
         if a is None:
             return b
-        if b.ok and (not a.ok or (b.objective is not None and a.objective is not None and b.objective < a.objective)):
+        if not b.ok:
+            return a
+        if not a.ok or a.objective is None:
             return b
-        return a
+        if b.objective is None:
+            return a
+        maximise = self.spec.objective == "max_decay_rate" and not self.closed_form
+        return b if (b.objective > a.objective if maximise else b.objective < a.objective) else a
 
     def _failure(self, status, message, plant) -> TuneResult:
         return TuneResult(status, None, None, [], {}, {"return_status": message}, {}, [], None, (message,))
@@ -537,8 +584,10 @@ class Tuner:
         objective = self._independent_objective(models) if not self.closed_form else 0.0
         solver_info = dict(solver_info, objective_nlp=objective_nlp)
         messages = ()
+        if status_text == "Solved_To_Acceptable_Level":
+            messages += ("IPOPT stopped at its acceptable level (looser than ipopt.tol); the independent check passed",)
         if self._tightening:
-            messages = tuple(f"rows of {name!r} tightened to {factor:.4g} of the limit: the independent check read them higher"
+            messages += tuple(f"rows of {name!r} tightened to {factor:.4g} of the limit: the independent check read them higher"
                              for name, factor in self._tightening.items())
         return TuneResult(status, gains, objective, constraints, robust_worst, solver_info, analytic, models, warm, messages,
                           "" if self.closed_form else self.spec.objective)
@@ -605,9 +654,7 @@ class Tuner:
             if not self.closed_form:
                 rob = robustness(model_i.loop_gain(gains.vector, op))
                 entry["robustness"] = rob.to_dict()
-                for key, value in rob.to_dict().items():
-                    if isinstance(value, float):
-                        worst.setdefault(key, []).append(value)
+                worst.setdefault("models", []).append(entry["robustness"])
             models.append(entry)
             limit = self.problem.limits.coil_ampere_turns
             for s, met in ev.metrics.items():
@@ -636,7 +683,8 @@ class Tuner:
         by_name: dict = {}
         for name, i, value, bound, sense, t in rows:
             cur = by_name.get(name)
-            worse = cur is None or (value > cur[1] if sense == "upper" else value < cur[1])
+            # NaN counts as the worst value: a model whose figure could not be computed is not hidden.
+            worse = cur is None or math.isnan(value) or (not math.isnan(cur[1]) and (value > cur[1] if sense == "upper" else value < cur[1]))
             if worse:
                 by_name[name] = (i, value, bound, sense, t)
         for name, (i, value, bound, sense, t) in by_name.items():
@@ -649,17 +697,41 @@ class Tuner:
             out.append({"name": name, "value": float(value), "bound": float(bound), "sense": sense, "model": i,
                         "active": bool(active), "satisfied": bool(satisfied), "nlp_value": self._nlp_value(name, row_values),
                         "time": t})
-        robust = {k: (max(v) if k in ("Ms", "gain_margin_lower") else min(v)) for k, v in worst.items()}
+        robust = _worst_robustness(worst.get("models", []))
         return out, robust, models
 
     def _nlp_value(self, name: str, row_values) -> float | None:
-        """The NLP's own (sampled) value of a time-domain limit, worst over the models, in SI."""
+        """The NLP's own (sampled) value of a limit, worst over the models, in SI: time peaks and Ms."""
         if row_values is None or self.closed_form:
             return None
-        groups = [g for g in self._rows.groups if g.name == name and g.kind == PEAK]
-        if not groups:
-            return None
-        return float(max(np.max(np.abs(row_values[:, g.start:g.stop])) * g.scale for g in groups))
+        peaks = [g for g in self._rows.groups if g.name == name and g.kind == PEAK]
+        if peaks:
+            return float(max(np.max(np.abs(row_values[:, g.start:g.stop])) * g.scale for g in peaks))
+        ms = [g for g in self._rows.groups if g.name == name and g.kind == CEILING]
+        if ms:
+            return float(max(math.sqrt(max(np.max(row_values[:, g.start:g.stop]), 0.0)) * g.scale for g in ms))
+        return None
+
+
+def _then(first: list, more):
+    """The items of ``first``, then those of ``more()``, computed only if the caller gets that far."""
+    yield from first
+    yield from more()
+
+
+def _worst_robustness(per_model: list[dict]) -> dict:
+    """Worst figure over the models, each with its companion frequency from the same model."""
+    if not per_model:
+        return {}
+    out = {}
+    for key, pick, companion in (("Ms", max, "Ms_frequency"), ("gain_margin_lower", max, None), ("gain_margin_upper", min, None),
+                                 ("phase_margin", min, "crossover_frequency"), ("delay_margin", min, None)):
+        chosen = pick(per_model, key=lambda r: r[key])
+        out[key] = chosen[key]
+        if companion is not None:
+            out[companion] = chosen[companion]
+    out["phase_margin_deg"] = math.degrees(out["phase_margin"])
+    return out
 
 
 def _ise_of_step(system, input_index: int, size: float) -> float:

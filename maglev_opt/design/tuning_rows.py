@@ -9,9 +9,9 @@ with factors ``f`` = (mass, Kz, KIc) on the nominal plant in ``p``:
   later. Each step is an exact first-order hold; the coarse steps' transition
   matrices are powers of the fine one, exp(5 M h) = exp(M h)^5, so one Taylor
   expm serves every segment;
-- the descent after its ramp ends, e(T + tau) = R(T) - R(tau) (superposition
-  of the ramp response R with a ramp started at T), valid once the ramp
-  response has settled, which the independent check confirms;
+- the descent after its ramp ends, e(T + tau) = R(T + tau) - R(tau) ~ R(window) - R(tau)
+  (superposition of the ramp response R with a reversed ramp started at T),
+  valid once the ramp response has settled, which the independent check confirms;
 - frequency rows: |S(jw)|^2 <= Ms^2 and |1 + L(jw)| >= 2 sin(margin/2) near the
   gain crossovers, from characteristic polynomials (no complex arithmetic);
 - the Routh first column of the (shifted) closed-loop polynomial.
@@ -149,7 +149,7 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
             add(f"peak gap error, {s}", [y[0] / gap_bounds[s] for y in series[s][1:]], PEAK, gap_bounds[s], sample_times[1:])
     ramp = problem.scenarios.descent.duration
     if ramp >= spec.window and ramp < scenarios["descent"].horizon:
-        # After the ramp ends: e(T + tau) = R(T) - R(tau), R(T) ~ R(window) once settled (checked afterwards).
+        # After the ramp ends: e(T + tau) = R(T + tau) - R(tau) ~ R(window) - R(tau) once settled (checked afterwards).
         settled = series["descent"][-1]
         tail_times = ramp + sample_times
         for s in ("descent", "combined"):

@@ -135,8 +135,8 @@ class PointEvaluator:
                 row["tuned_status"] = result.status.value
                 row["tuned_objective"] = result.objective
                 row["tuned_solver"] = json.dumps(result.solver, default=str)
-                if result.warm_start is not None:
-                    warm_start = result.warm_start
+                if result.ok and result.warm_start is not None:
+                    warm_start = result.warm_start  # only a verified point seeds the next one
                 if result.gains is not None:
                     tuned = design_figures(self.model, self.scenarios, self.certify, result.gains.vector, plant)
                     row.update({f"tuned_{k}": v for k, v in tuned.items()})
