@@ -98,7 +98,7 @@ class Response:
     t: np.ndarray
     y: np.ndarray  # (len(t), n_outputs)
     _segment_states: tuple  # augmented state at the start of each segment
-    _states: np.ndarray | None = None  # augmented state at every sample (for refining peaks)
+    _states: np.ndarray  # augmented state at every sample (for refining peaks)
 
     def output(self, name: str) -> np.ndarray:
         return self.y[:, self.system.output_names.index(name)]
@@ -129,7 +129,7 @@ class Response:
         if hi <= lo:
             return best_t, best_v
         breaks = np.asarray(self.scenario.times)
-        if self._states is None or np.any((breaks > lo) & (breaks < hi)):
+        if np.any((breaks > lo) & (breaks < hi)):
             candidates = np.linspace(lo, hi, 65)  # a breakpoint inside: no single exponential spans it
             values = np.array([self.exact(s)[i] for s in candidates])
         else:

@@ -14,20 +14,12 @@ def add_parser(sub, add_problem_arguments) -> None:
 
 
 def run(args) -> int:
-    from .main import dumps, write_summary
+    from .main import emit
 
     problem = load_problem(args.problem, args.overrides)
     study = analytic_study(problem)
     result = study.to_dict()
-    if args.out is not None:
-        write_summary(args.out, result, problem)
-        study.write_figures(args.out)
-    if args.json:
-        print(dumps(result))
-    else:
-        print(render(study, result))
-        if args.out is not None:
-            print(f"\nwrote {args.out}/summary.json and figures (PNG, SVG)")
+    emit(args, problem, result, lambda: render(study, result), study.write_figures)
     return 0
 
 

@@ -73,19 +73,12 @@ def design_gains(problem, design: str) -> Gains:
 
 
 def run(args) -> int:
-    from .main import dumps, write_summary
+    from .main import emit
 
     problem = load_problem(args.problem, args.overrides)
     study = certificate_study(problem, design_gains(problem, args.design), design=args.design)
     result = study.to_dict()
-    if args.out is not None:
-        write_summary(args.out, result, problem)
-    if args.json:
-        print(dumps(result))
-    else:
-        print(study.text(problem.display))
-        if args.out is not None:
-            print(f"\nwrote {args.out}/summary.json")
+    emit(args, problem, result, lambda: study.text(problem.display))
     if not study.certified:
         z = result["offending_eigenvalue"]
         print(f"maglev-opt: not certified ({', '.join(result['failed'])}): offending eigenvalue "

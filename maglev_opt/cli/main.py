@@ -68,6 +68,23 @@ def write_summary(out_dir: Path, result: dict, problem=None) -> Path:
     return path
 
 
+def emit(args, problem, result: dict, text, write_figures=None) -> None:
+    """The common ending of a study command: with --out, summary.json, problem.toml and figures; then JSON or text.
+
+    ``text`` is called only for human output; ``write_figures(out_dir)`` only with --out.
+    """
+    if args.out is not None:
+        write_summary(args.out, result, problem)
+        if write_figures is not None:
+            write_figures(args.out)
+    if args.json:
+        print(dumps(result))
+        return
+    print(text())
+    if args.out is not None:
+        print(f"\nwrote {args.out}/summary.json" + (" and figures (PNG, SVG)" if write_figures is not None else ""))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="maglev-opt", description="Levitation-control design for an EMS maglev train.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

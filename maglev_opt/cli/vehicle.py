@@ -32,20 +32,12 @@ def _gains(problem, design: str):
 
 
 def run(args) -> int:
-    from .main import dumps, write_summary
+    from .main import emit
 
     problem = load_problem(args.problem, args.overrides)
     study = vehicle_study(problem, gains=_gains(problem, args.design), design=args.design)
     result = study.to_dict()
-    if args.out is not None:
-        write_summary(args.out, result, problem)
-        study.write_figures(args.out)
-    if args.json:
-        print(dumps(result))
-    else:
-        print(render(study, result))
-        if args.out is not None:
-            print(f"\nwrote {args.out}/summary.json and figures (PNG, SVG)")
+    emit(args, problem, result, lambda: render(study, result), study.write_figures)
     if study.failures:
         # Everything computed is already out; the exit code says the design does not hold on the vehicle.
         print(f"maglev-opt: design failure: {'; '.join(study.failures)}", file=sys.stderr)

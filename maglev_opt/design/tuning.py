@@ -386,7 +386,7 @@ class Tuner:
 
             starts = _then(starts, fresh)
         for attempt, (x0, duals, selection) in enumerate(starts):
-            for tighten in range(3):
+            for _ in range(3):
                 candidate = self._solve_active_set(x0, duals, selection, plant, ref, params, attempt)
                 result = self._better(result, candidate)
                 if candidate.status is not TuneStatus.NOT_VERIFIED or not self._tighten(candidate):
@@ -478,7 +478,7 @@ class Tuner:
         total_time, total_iterations = 0.0, 0
         status, x_opt, sol, rounds = "not solved", x0, None, 0
         wall_start = time.perf_counter()
-        for rounds in range(1, self.spec.rounds + 1):
+        for rounds in range(1, self.spec.rounds + 1):  # noqa: B007 (the count is reported after the loop)
             solver, lbg, ubg, layout = self._solver_for(selection, warm=duals is not None)
             kwargs = dict(x0=x0, p=params, lbx=self._lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
             if duals is not None:
@@ -492,6 +492,7 @@ class Tuner:
             status = stats["return_status"]
             total_iterations += int(stats.get("iter_count", 0))
             x_opt = np.array(sol["x"]).ravel()
+            values = None  # the rows at x0 no longer describe the point
             if status not in _IPOPT_DONE:
                 break
             values = self._all_rows(x_opt, params)
@@ -512,8 +513,8 @@ class Tuner:
                      "layout": layout}
         else:
             status = "Active_Set_Did_Not_Settle"
-        # The rows at the reported point (after a failed round the loop left before evaluating them).
-        values = self._all_rows(x_opt, params)
+        if values is None:  # a failed round left the loop before evaluating the rows at its point
+            values = self._all_rows(x_opt, params)
         n_rows = int(sum(len(v) for v in selection.values()))
         info = {"iterations": total_iterations, "return_status": status, "solve_time_s": total_time,
                 "active_set_wall_time_s": time.perf_counter() - wall_start,  # incl. NLP builds and row evaluations

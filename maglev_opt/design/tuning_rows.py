@@ -48,7 +48,6 @@ class RowGroup:
     stop: int
     kind: str  # PEAK |r| <= 1; CEILING r <= 1; FLOOR r >= 1; EPIGRAPH |r| <= t; ROUTH r > 0
     scale: float  # SI value of r = 1 (to report the NLP's own value of a limit)
-    axis: np.ndarray  # sample instants (s) or frequencies (rad/s), one per row
 
 
 def time_grid(step: float, window: float, segment_steps: int, ratio: int) -> list[tuple[float, int]]:
@@ -68,8 +67,6 @@ class CandidateRows:
     stability: ca.Function  # routh(x, p, f) -> the Routh rows alone (the last rows of ``function``)
     groups: list[RowGroup]
     kinds: np.ndarray  # kind of every row
-    times: np.ndarray  # the time grid (s), sample 0 included
-    omega: np.ndarray
     n_rows: int
 
 
@@ -126,15 +123,13 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
             X = ca.mtimes(P_, X) + ca.mtimes(Gu_, ca.DM(inputs[k])) + ca.mtimes(Gs_, slope)
             k += 1
             samples.append(ca.mtimes(C_b, X) + ca.mtimes(D_b, ca.DM(inputs[k])))
-    sample_times = times
-
     rows, groups, kinds = [], [], []
 
-    def add(name, exprs, kind, scale, axis):
+    def add(name, exprs, kind, scale):
         start = sum(r.numel() for r in rows)
         expr = ca.vertcat(*exprs)
         rows.append(expr)
-        groups.append(RowGroup(name, start, start + expr.numel(), kind, scale, np.asarray(axis, dtype=float)))
+        groups.append(RowGroup(name, start, start + expr.numel(), kind, scale))
         kinds.extend([kind] * expr.numel())
 
     coil_limit = problem.limits.coil_ampere_turns if limits.coil_limit_scenarios == "all" else 0.0
@@ -143,26 +138,25 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
     series["combined"] = [Y[:, 0] + Y[:, 1] + Y[:, 2] for Y in samples]
     for s in ("gust", "descent", "step", "combined"):
         if coil_limit > 0:
-            add(f"peak coil current, {s}", [y[1] / coil_limit for y in series[s]], PEAK, coil_limit, sample_times)
+            add(f"peak coil current, {s}", [y[1] / coil_limit for y in series[s]], PEAK, coil_limit)
         if gap_bounds[s] > 0:
             # From t = 0+ on the gap error is the loop's doing; at 0+ it is the step irregularity itself.
-            add(f"peak gap error, {s}", [y[0] / gap_bounds[s] for y in series[s][1:]], PEAK, gap_bounds[s], sample_times[1:])
+            add(f"peak gap error, {s}", [y[0] / gap_bounds[s] for y in series[s][1:]], PEAK, gap_bounds[s])
     ramp = problem.scenarios.descent.duration
     if ramp >= spec.window and ramp < scenarios["descent"].horizon:
         # After the ramp ends: e(T + tau) = R(T + tau) - R(tau) ~ R(window) - R(tau) once settled (checked afterwards).
         settled = series["descent"][-1]
-        tail_times = ramp + sample_times
         for s in ("descent", "combined"):
             if coil_limit > 0:
                 add(f"peak coil current, {s}", [(settled[1] - y[1]) / coil_limit for y in series["descent"]], PEAK,
-                    coil_limit, tail_times)
+                    coil_limit)
             if gap_bounds[s] > 0:
                 add(f"peak gap error, {s}", [(settled[0] - y[0]) / gap_bounds[s] for y in series["descent"]], PEAK,
-                    gap_bounds[s], tail_times)
+                    gap_bounds[s])
     if peak_objective:
         objective_series = {"peak_gap_gust": [y[0] for y in series["gust"]],
                             "peak_coil_combined": [y[1] for y in series["combined"]]}[spec.objective]
-        add("objective", objective_series, EPIGRAPH, 1.0, sample_times)
+        add("objective", objective_series, EPIGRAPH, 1.0)
     # Trapezoidal integral of the gust's squared gap error over the window (the check uses a Lyapunov equation).
     gust_gap = [y[0] for y in series["gust"]]
     ise = sum(0.5 * float(h) * (gust_gap[i] ** 2 + gust_gap[i + 1] ** 2) for i, h in enumerate(np.diff(times)))
@@ -175,7 +169,6 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
     cl_coeffs = characteristic_coefficients(A_b, freq_scale)
     ol_coeffs = characteristic_coefficients(AL, freq_scale)
     s2, margin_rows = [], []
-    need = []
     for w in omega:
         re_c, im_c = polynomial_at_jw(cl_coeffs, w / freq_scale)
         re_o, im_o = polynomial_at_jw(ol_coeffs, w / freq_scale)
@@ -191,14 +184,13 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
             # exact; the (|L|^2 - 1)^2 term switches the row off, smoothly, away from the crossovers.
             l_sq = (q_re - 1) ** 2 + q_im**2
             margin_rows.append((one_plus_l_sq + 4.0 * (l_sq - 1.0) ** 2) / (2 * math.sin(margin / 2)) ** 2)
-            need.append(w)
     if limits.max_sensitivity > 0:
-        add("Ms", [v / limits.max_sensitivity**2 for v in s2], CEILING, limits.max_sensitivity, omega)
+        add("Ms", [v / limits.max_sensitivity**2 for v in s2], CEILING, limits.max_sensitivity)
     if margin_rows:
-        add("phase and delay margin", margin_rows, FLOOR, 1.0, need)
+        add("phase and delay margin", margin_rows, FLOOR, 1.0)
     shifted = characteristic_coefficients(A_b + shift * ca.SX.eye(n), freq_scale)
     routh = routh_first_column(shifted)
-    add("closed-loop stability", routh, ROUTH, 1.0, np.arange(len(routh)))
+    add("closed-loop stability", routh, ROUTH, 1.0)
     # The Routh rows alone, for models with nothing else near a limit: they need only the
     # closed-loop polynomial, not the responses.
     stability = ca.Function("tuning_stability", [x, p, f], [ca.vertcat(*routh)], ["x", "p", "f"], ["routh"],
@@ -207,4 +199,4 @@ def build_candidate_rows(x, z_gains, p, problem, structure, scenarios, limits, s
     # carried the 13 parameter columns (measured: 4x the time of the x columns alone).
     function = ca.Function("tuning_rows", [x, p, f], [ca.vertcat(*rows), ise], ["x", "p", "f"], ["rows", "ise"],
                            {"is_diff_in": [True, False, False]})
-    return CandidateRows(function, stability, groups, np.array(kinds), times, omega, int(function.size1_out(0)))
+    return CandidateRows(function, stability, groups, np.array(kinds), int(function.size1_out(0)))

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..model.closed_loop import StateSpace
 
+
 @dataclass(frozen=True)
 class ForceFreeSplit:
     """Orthogonal coordinates x = T z separating the body block, the force-free controller blocks and their integrators."""
