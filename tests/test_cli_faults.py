@@ -175,7 +175,7 @@ def test_run_whose_folder_fails_mid_study_prints_the_stages_done_and_exits_3(tmp
     real = job.RunStudy.write_summary
 
     def failing(self):
-        if "analytic" in self.summary:  # the stage's result exists: now the disk fills
+        if self.result.analytic is not None:  # the stage's result exists: now the disk fills
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(self)
 

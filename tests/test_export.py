@@ -213,22 +213,24 @@ def test_sample_rate_sweep_finds_the_lowest_rate(digital):
 def test_run_export_stage_and_its_report_section(tmp_path, monkeypatch):
     """With a [controller] table `run` exports the tuned design; the report shows its margins, designs and proofs."""
     import maglev_opt.jobs.export as export
-    from maglev_opt.jobs.run import RunStudy
+    from maglev_opt.jobs.run_result import Design, StageRecord
     from maglev_opt.report.html import write_report
+    from maglev_opt.report.run_figures import run_driver, stage_figures
 
     monkeypatch.setattr(export, "SWEEP_RATES_HZ", (4000.0, 12000.0))
     # the tuner's run with the hold's delay is tested on its own (sampling_problem); here its gains are stood in for
     monkeypatch.setattr(export, "tune_for_sampling", lambda problem, period: (None, "skipped", "tuner not run in this test"))
     problem = worksheet(*SHORT, 'controller.sample_rate="4 kHz"')
-    study = RunStudy(problem, tmp_path)
-    study.gains["tuned"] = [TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")]
+    study = run_driver(problem, tmp_path)
+    study.designs["tuned"] = Design.single("tuned", [TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")])
     status, message = study._export()
     assert status == "failed" and "limits_not_met" in message and "phase margin" in message  # 4 kHz costs the 35 deg
-    study.summary["stages"]["export"] = {"status": status, "message": message, "exit_code": 1, "seconds": 0.0}
-    ex = study.summary["export"]
+    study.result.stages["export"] = StageRecord(status, message, 1)
+    study.result.figures += stage_figures("export", study.result, study.figures_dir)
+    ex = study.result.to_dict()["export"]
     assert ex["design"] == "tuned" and ex["sample_rate_hz"] == 4000.0 and (tmp_path / "export" / "maglev_step.c").exists()
-    assert {f["name"] for f in study.figures} == {"sample_rate_sweep", "anti_windup_step", "z_plane"}
-    html = write_report(study.summary, tmp_path).read_text()
+    assert {f.name for f in study.result.figures} == {"sample_rate_sweep", "anti_windup_step", "z_plane"}
+    html = write_report(study.result, tmp_path).read_text()
     section = html.split('<section id="export">', 1)[1].split("</section>", 1)[0]
     assert 'data-path="export/discrete/phase_margin"' in section and 'data-path="export/continuous/phase_margin"' in section
     assert "not met" in section and 'data-figure="sample_rate_sweep"' in section

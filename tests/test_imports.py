@@ -6,11 +6,11 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "maglev_opt"
-#: Layers along the data flow. A package may import only from the layers listed before it; report, jobs
-#: and cli are one layer here (jobs write the report, cli renders jobs; they stay acyclic among themselves).
+#: Layers along the data flow. A package may import only from the layers listed before it: the jobs compute
+#: and never draw, the report draws the jobs' typed results, the CLI wires the two together.
 LAYERS = (("base", "problem"), ("model",), ("analysis",), ("design",), ("certify",), ("vehicle",), ("sweep",),
-          ("jobs", "report", "cli"))
-BASE = {"errors", "units", "results", "linalg"}
+          ("jobs",), ("report",), ("cli",))
+BASE = {"errors", "units", "results", "linalg", "display"}
 
 
 def unit_of(module: str) -> str:

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from maglev_opt.design.analytic import Gains
+from maglev_opt.display import Display, limit_value
 from maglev_opt.problem import DisplayUnits
-from maglev_opt.report.text import Display, limit_value
 from maglev_opt.results import Limit, finite, units_of
 
 

@@ -8,8 +8,8 @@ from ..linalg import balance
 from .evaluate import DesignEvaluation, evaluate_design
 from .hinf import HinfNormResult, hinf_norm, hinf_norm_result
 from .responses import ExactPeaks, Response, Scenario, peaks, scenario_metrics, simulate, worksheet_scenarios
-from .robustness import Robustness, design_margins, frequency_response, loop_response, margins, sensitivity
+from .robustness import LoopMargins, Robustness, design_margins, frequency_response, loop_response, margins, sensitivity
 
-__all__ = ["DesignEvaluation", "ExactPeaks", "HinfNormResult", "Response", "Robustness", "Scenario", "balance", "design_margins",
+__all__ = ["DesignEvaluation", "ExactPeaks", "HinfNormResult", "LoopMargins", "Response", "Robustness", "Scenario", "balance", "design_margins",
            "evaluate_design", "frequency_response", "hinf_norm", "hinf_norm_result", "loop_response", "margins", "peaks",
            "scenario_metrics", "sensitivity", "simulate", "worksheet_scenarios"]

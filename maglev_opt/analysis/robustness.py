@@ -25,7 +25,7 @@ Convention of :func:`margins`
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import scipy.optimize
@@ -246,17 +246,34 @@ robustness = margins
 PLOT_OMEGA = np.logspace(-1, 5, 700)
 
 
-def design_margins(model, designs: dict) -> tuple[list[dict], dict]:
-    """(L and S on PLOT_OMEGA for the Bode and Nyquist figures, margins dict per design); unstable designs get no curve."""
-    curves, out = [], {}
+@dataclass(frozen=True)
+class LoopMargins:
+    """The margins of one design's loop on the nominal plant and the L and S curves the figures draw.
+
+    An unstable loop has neither (``status`` "unstable"): margins of an unstable loop mean nothing.
+    """
+
+    label: str
+    status: str  # "evaluated" | "unstable"
+    robustness: Robustness | None = None
+    curve: dict | None = field(default=None, repr=False)  # label, omega [rad/s], L and S on PLOT_OMEGA, robustness dict
+
+    def to_dict(self) -> dict:
+        if self.robustness is None:
+            return {"status": self.status}
+        return dict(self.robustness.to_dict(), status=self.status)
+
+
+def design_margins(model, designs: dict) -> dict[str, LoopMargins]:
+    """Label -> :class:`LoopMargins` of each design's loop (``designs``: label -> [Ka, Kv, Ki, Kf])."""
+    out = {}
     for label, gains in designs.items():
         if model.closed_loop(gains).spectral_abscissa >= 0:
-            out[label] = {"status": "unstable"}  # margins of an unstable loop mean nothing
+            out[label] = LoopMargins(label, "unstable")
             continue
         loop = model.loop_gain(gains)
-        r = margins(loop).to_dict()
-        r["status"] = "evaluated"
-        out[label] = r
-        curves.append({"label": label, "omega": PLOT_OMEGA, "L": loop_response(loop, PLOT_OMEGA),
-                       "S": loop_response(sensitivity(loop), PLOT_OMEGA), "robustness": r})
-    return curves, out
+        r = margins(loop)
+        curve = {"label": label, "omega": PLOT_OMEGA, "L": loop_response(loop, PLOT_OMEGA),
+                 "S": loop_response(sensitivity(loop), PLOT_OMEGA), "robustness": dict(r.to_dict(), status="evaluated")}
+        out[label] = LoopMargins(label, "evaluated", r, curve)
+    return out

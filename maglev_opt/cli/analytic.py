@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import sys
 
+from ..display import Display, scenario_rows, table
 from ..errors import DesignFailure
 from ..jobs.analytic import analytic_study
-from ..report.text import Display, scenario_rows, table
+from ..report.run_figures import analytic_figures
 
 
 def add_parser(sub, add_problem_arguments) -> None:
@@ -21,7 +22,7 @@ def run(args) -> int:
     problem = load_study_problem(args)
     study = analytic_study(problem)
     result = study.to_dict()
-    emit(args, problem, result, lambda: render(study, result), study.write_figures)
+    emit(args, problem, result, lambda: render(study, result), lambda out: analytic_figures(study, out))
     if not study.evaluation.stable:
         # Everything is out (the responses of an unstable loop diverge; they are still the exact ones).
         print(f"maglev-opt: design failure: the closed-form design is unstable on this loop (spectral abscissa "

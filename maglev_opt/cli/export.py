@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
+from ..display import Display, table
 from ..errors import DesignFailure, UsageError
 from ..jobs.export import export_study
 from ..problem import load_problem
-from ..report.text import Display, table
 
 
 def add_parser(sub, add_problem_arguments) -> None:

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from ..display import table
 from ..errors import OutputError
-from ..jobs.run import RunStudy, SweepOptions
-from ..report.text import table
+from ..jobs.run import SweepOptions
+from ..report.run_figures import run_driver
 from .sweep import add_sweep_arguments
 
 DEFAULT_PROBLEM = "problems/worksheet.toml"
@@ -24,18 +25,18 @@ def run(args) -> int:
     problem = load_study_problem(args)
     out = out_dir(args, problem)
     check_out(out)
-    study = RunStudy(problem, out, sweep=options)
+    study = run_driver(problem, out, sweep=options)
     try:
-        summary = study.run()
+        result = study.run()
     except OSError as exc:  # the directory became unwritable mid-run: what the stages computed goes to stdout
         raise OutputError(f"cannot write the results into {out} ({exc.strerror or exc}); the JSON summary of the stages "
-                          "done is on stdout; fix: free space or permissions there, or rerun with another --out", study.summary) from None
+                          "done is on stdout; fix: free space or permissions there, or rerun with another --out", study.result.to_dict()) from None
     if args.json:
-        print(dumps(summary))
+        print(dumps(result.to_dict()))
     else:
-        rows = [(name, f"{st['status']} ({st['seconds']:.1f} s)" + (f": {st['message']}" if st["message"] else ""))
-                for name, st in summary["stages"].items()]
-        print(f"maglev-opt run: {problem.name} ({problem.mode} mode): {summary['status']} in {summary['seconds']:.1f} s")
+        rows = [(name, f"{st.status} ({st.seconds:.1f} s)" + (f": {st.message}" if st.message else ""))
+                for name, st in result.stages.items()]
+        print(f"maglev-opt run: {problem.name} ({problem.mode} mode): {result.status} in {result.seconds:.1f} s")
         print(table(rows, "Stages"))
         print(f"\nwrote {out}/report.html, summary.json, problem.toml and figures/")
-    return int(summary["exit_code"])
+    return int(result.exit_code)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 
+from ..display import Display, limit_value, table
 from ..errors import DesignFailure
 from ..jobs.tune import ModalTuneResult, tune_study, violations
-from ..report.text import Display, limit_value, table
 
 
 def add_parser(sub, add_problem_arguments) -> None:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import sys
 
+from ..display import Display, table
 from ..errors import DesignFailure, UsageError
 from ..jobs.vehicle import nonlinear_verdict, vehicle_study
 from ..report import vehicle_figures
-from ..report.text import Display, table
 
 
 def add_parser(sub, add_problem_arguments) -> None:

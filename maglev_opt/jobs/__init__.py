@@ -1,3 +1,4 @@
-"""One module per sub-command's job: ``analytic``, ``certify``, ``run`` (the whole study); the CLI calls them."""
+"""One module per sub-command's job, computing and never drawing: ``analytic``, ``tune``, ``certify``, ``vehicle``,
+``export``, ``run`` (the whole study, its typed result in ``run_result``); ``costs`` estimates before a long stage."""
 
-__all__ = ["analytic", "certify", "run"]
+__all__ = ["analytic", "certify", "costs", "export", "run", "run_result", "tune", "vehicle"]

@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-
-import numpy as np
 
 from ..analysis.evaluate import DesignEvaluation, characteristic_polynomial, evaluate_design
 from ..analysis.responses import SCENARIO_UNITS, worksheet_scenarios
 from ..design.analytic import AnalyticDesign, Gains, closed_form_design
 from ..model.loop_model import LoopModel, loop_model
-from ..model.plant import open_loop
 from ..problem import Problem
-from ..report import figures
 from ..results import RATE
 
 GAIN_UNITS = Gains.UNITS
@@ -64,18 +59,6 @@ class AnalyticStudy:
             "corrections": list(self.model.corrections),
             "notes": list(self.model.notes),
         }
-
-    def write_figures(self, out_dir: Path) -> list[str]:
-        ol = open_loop(self.model.plant).poles
-        g = self.design.gains
-        # Controller zeros: the double zero -wz of (1 + s/wz)^2 and the integral zero -Ki.
-        zeros = [-self.design.omega_z, -self.design.omega_z, -g.Ki]
-        title = f"{self.problem.name} ({self.problem.mode} mode)"
-        names = figures.save(figures.pole_zero_map(ol, self.evaluation.system.poles, np.array(zeros, dtype=complex),
-                                                   f"Pole-zero map: {title}"), out_dir, "pole_zero_map")
-        names += figures.save(figures.scenario_responses(self.evaluation.responses, self.problem.display.length,
-                                                         f"Closed-form design: {title}"), out_dir, "responses")
-        return names
 
 
 def analytic_study(problem: Problem) -> AnalyticStudy:

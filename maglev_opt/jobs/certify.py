@@ -20,10 +20,10 @@ from ..certify.policy import MEANING, LoopCertificate, certify_loop, robust_cert
 from ..certify.polytope import LoopFamily, LoopPolytope, UncertaintyBox
 from ..certify.rounding import ROUNDING_BOUND, PerturbationBound
 from ..design.analytic import Gains
+from ..display import Display, table
 from ..model.closed_loop import StateSpace
 from ..model.loop_model import LoopModel, loop_model
 from ..problem import Problem
-from ..report.text import Display, table
 from ..results import RATE, finite
 from ..units import FORCE, LENGTH, from_si
 from .analytic import GAIN_UNITS

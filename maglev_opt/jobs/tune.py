@@ -9,6 +9,7 @@ from ..design.tuning import Tuner, TuneResult, TuneStatus
 from ..problem import Problem
 from ..results import Limit
 from ..schema.controller import controller_structure
+from ..vehicle import lead_channel
 from .analytic import analytic_study, units_map
 
 __all__ = ["ModalTuneResult", "TuneStudy", "channel_closed_forms", "design_tuner", "modal_tune", "tune_study", "tuned_design", "violations"]
@@ -191,7 +192,7 @@ class ModalTuneResult:
         reaches: the one the worksheet designs); ``status`` is the worst channel's, ``constraints`` and ``models`` all
         channels'; ``solver.solve_time_s`` the sum.
         """
-        lead = next((i for i, ch in enumerate(self.channels) if ch.name == "heave"), 0)
+        lead = lead_channel(self.channels)
         out = self.results[lead].to_dict()
         out.update(structure="modal", status=self.status.value, gains_channel=self.channels[lead].name,
                    constraints=[c.to_dict() for c in self.constraints], models=self.models,

@@ -22,7 +22,7 @@ def comparison_figures(out_dir, problem, model, designs: dict) -> list[str]:
     names = []
     names += figures.save(figures.design_comparison(responses, d.length, d.ampere_turns, problem.limits.coil_ampere_turns,
                                                     f"{' against '.join(responses)}: {problem.name}"), out_dir, "design_comparison")
-    curves, _ = design_margins(model, designs)
+    curves = [m.curve for m in design_margins(model, designs).values() if m.curve is not None]
     if curves:
         where = f"{problem.name}, nominal plant, loop broken at the magnet's ampere-turns"
         names += figures.save(figures.bode(curves, f"Bode: {where}"), out_dir, "bode")

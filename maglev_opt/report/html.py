@@ -1,4 +1,4 @@
-"""report.html: one self-contained page (SVG figures inline) built from the same dict that summary.json holds.
+"""report.html: one self-contained page (SVG figures inline) of a run's typed result, rendered from its summary.json form.
 
 Every number on the page is looked up in that dict by its path and printed in
 the problem's display units; its element carries the path, the unit it is
@@ -14,8 +14,9 @@ from html import escape
 from pathlib import Path
 from types import SimpleNamespace
 
+from ..display import Display, display_kind
+from ..jobs.run_result import RunResult
 from ..results import finite
-from .text import Display, display_kind
 
 #: Sections of the page in order: (id, heading). Tests check that each is present.
 SECTIONS = (
@@ -447,9 +448,9 @@ class _Page:
         def row(label, cell):
             return [label, *(cell(f"vehicle/{d}", v) for d, v in designs.items())]
 
-        def worst(kind):
+        def worst(si_unit):  # the vehicle's limits are gap errors (m) and coil ampere-turns (A): told apart by unit
             def cell(b, v):
-                hits = [(i, c) for i, c in enumerate(v.get("limits") or []) if kind in c["name"]]
+                hits = [(i, c) for i, c in enumerate(v.get("limits") or []) if c["unit"] == si_unit]
                 if not hits:
                     return '<span class="na">n/a</span>'
                 i, c = max(hits, key=lambda ic: ic[1]["value"] / ic[1]["bound"] if ic[1]["bound"] else 0.0)
@@ -462,8 +463,8 @@ class _Page:
                 row("spectral abscissa", lambda b, v: n(f"{b}/stability/spectral_abscissa", "1/s", 5)),
                 row("certificate", lambda b, v: f"{n.text(f'{b}/certificate/status', css=True)}, {n(f'{b}/certificate/decay_rate', '1/s', 5)}"),
                 row("marginal (force-free) integrators", lambda b, v: n(f"{b}/stability/marginal_modes/count", "1")),
-                row("worst gap error, any scenario", worst("gap error")),
-                row("worst control coil, any scenario", worst("coil current")),
+                row("worst gap error, any scenario", worst("m")),
+                row("worst control coil, any scenario", worst("A")),
                 row("RMS gap error, heave in unison at speed", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/rms_gap_error", "length")),
                 row("Wk-weighted RMS acceleration", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/weighted_rms_acceleration", "m/s^2"))]
         return ("<h3>Controller structures side by side on the vehicle</h3><p>Decentralized: the worksheet's 12 identical module "
@@ -584,9 +585,8 @@ class _Page:
                 + _pairs(proofs) + self.figures("export"))
 
     def _axis(self, i: int, end: str, axis: dict) -> str:
-        kind = {"mass": "mass", "nominal_gap": "length", "nominal_ampere_turns": "ampere_turns", "stiffness": "stiffness",
-                "current_gain": "current_gain", "cant_angle": "deg"}.get(axis["key"], axis.get("unit") or "1")
-        return self.n(f"sweep/grid/axes/{i}/{end}", kind)
+        kind, digits = display_kind(axis["unit"])  # the axis's SI unit decides how it is shown, never its key
+        return self.n(f"sweep/grid/axes/{i}/{end}", kind, digits)
 
     def files(self) -> str:
         items = [("report.html", "this page (figures inline)"), ("summary.json", "every number above, SI, with a units map"),
@@ -611,13 +611,13 @@ def render(summary: dict, out_dir: Path) -> str:
             + "\n".join(body) + "</body></html>\n")
 
 
-def write_report(summary: dict, out_dir: Path) -> Path:
-    """Write ``out_dir``/report.html from the summary dict (the one written to summary.json)."""
+def write_report(result: RunResult, out_dir: Path) -> Path:
+    """Write ``out_dir``/report.html for a run's typed result."""
     import json
 
-
-    # Render from the JSON round trip, so the page shows exactly what summary.json holds (NaN/inf as n/a).
-    data = json.loads(json.dumps(finite(summary)))
+    # Render from the JSON round trip of its one rendering, so that the page shows exactly what summary.json
+    # holds (NaN and inf as n/a) and every number on it can be looked up there by its path.
+    data = json.loads(json.dumps(finite(result.to_dict())))
     path = Path(out_dir) / "report.html"
     path.write_text(render(data, out_dir), encoding="utf-8")
     return path

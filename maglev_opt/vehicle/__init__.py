@@ -16,7 +16,7 @@ from ._geometry import (
     vehicle_body,
     worksheet_layout,
 )
-from ._modal import ModalChannel, channel_matrix, channel_plant, modal_channels
+from ._modal import ModalChannel, channel_matrix, channel_plant, lead_channel, modal_channels
 from ._modes import ModalBlock, ModalDecomposition, TuningMode, VehicleMode, bare_controller, modal_decomposition, tuning_modes
 from ._nonlinear import NONLINEAR_UNITS, NonlinearResult, controller_matrices, simulate_nonlinear_module
 from ._nonlinear_vehicle import (
@@ -43,7 +43,7 @@ __all__ = [
     "DOF_NAMES", "N_MODULES", "BodyInertia", "CantedGeometry", "ForceFreeSplit", "GuidewaySteps", "ModalBlock", "ModalChannel",
     "ModalDecomposition", "ModuleLayout", "NonlinearResult", "NonlinearVehicleModel", "NonlinearVehicleResult", "PassingStep",
     "RideModel", "RideQuality", "TuningMode", "VehicleBody", "VehicleMode", "channel_matrix", "channel_plant",
-    "modal_channels",
+    "lead_channel", "modal_channels",
     "body_inertia", "canted_geometry", "comfort_reaction", "controller_matrices", "coupled_vehicle", "coupled_vehicle_function",
     "force_free_wander", "frequency_rms", "modal_decomposition", "passing_step", "tuning_modes", "vehicle_body",
     "force_free_split", "marginal_modes", "monte_carlo_rms", "quotient", "ride_model", "ride_quality", "roll_spring",

@@ -56,6 +56,12 @@ def channel_plant(plant: OperatingPoint, mode: TuningMode) -> OperatingPoint:
                           plant.current_gain / g, plant.derivation)
 
 
+def lead_channel(channels) -> int:
+    """Index of the channel whose numbers stand for a modal design at the top level: heave (the loop the gust and the
+    uniform guideway reach, the one the worksheet designs), else the first."""
+    return next((i for i, ch in enumerate(channels) if ch.name == "heave"), 0)
+
+
 def modal_channels(problem) -> tuple[ModalChannel, ...]:
     """The modal controller's channels for a physics-mode problem, in DOF order (heave, sway, ..., yaw).
 

@@ -1,8 +1,8 @@
-"""Human-readable tables in the problem's display units (machine outputs stay SI)."""
+"""Human-readable numbers and tables in the problem's display units (machine outputs stay SI); every layer's text uses them."""
 
 from __future__ import annotations
 
-from ..units import AMPERE_TURNS, CURRENT_GAIN, FORCE, LENGTH, MASS, STIFFNESS, from_si
+from .units import AMPERE_TURNS, CURRENT_GAIN, FORCE, LENGTH, MASS, STIFFNESS, from_si
 
 
 class Display:
@@ -57,7 +57,8 @@ def scenario_rows(metrics: dict, show: Display) -> list[tuple[str, str]]:
 
 #: How a value in an SI unit is shown to a person: (display kind, significant digits or None for the
 #: display unit's own). The kind names a Display method or a fixed unit; the limit's unit decides, never its name.
-DISPLAY_KIND = {"m": ("length", None), "A": ("ampere_turns", None), "rad": ("deg", 4), "s": ("ms", 4), "A/m": ("kf", None),
+DISPLAY_KIND = {"m": ("length", None), "A": ("ampere_turns", None), "kg": ("mass", None), "N": ("force", None),
+                "N/m": ("stiffness", None), "N/A": ("current_gain", None), "rad": ("deg", 4), "s": ("ms", 4), "A/m": ("kf", None),
                 "1/s": ("1/s", 5), "rad/s": ("rad/s", 5), "s^2": ("s^2", 5), "1": ("1", 5),
                 "A/s": ("ampere_turns/s", None)}
 
@@ -74,7 +75,7 @@ def limit_value(value: float | None, unit: str, show: Display) -> str:
     if value is None or not math.isfinite(value):
         return "n/a" if value is None else f"{value}"
     kind, digits = display_kind(unit)
-    if kind in ("length", "ampere_turns", "kf"):
+    if kind in ("length", "ampere_turns", "kf", "mass", "force", "stiffness", "current_gain"):
         return getattr(show, kind)(value)
     if kind == "ampere_turns/s":
         return show.ampere_turns(value) + "/s"

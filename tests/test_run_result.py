@@ -1,0 +1,80 @@
+"""The run's typed result (issue #11): designs, per-design records, the verdict, and a driver that computes without drawing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from maglev_opt.jobs.run_result import STAGES, Design, DesignCertificate, DesignRobustness, RunVerdict, StageRecord
+from problems import ROOT
+
+WORKSHEET = ROOT / "problems" / "worksheet.toml"
+
+
+class _Channel:
+    def __init__(self, name):
+        self.name = name
+
+
+def test_a_modal_design_has_one_gain_row_per_channel():
+    channels = (_Channel("heave"), _Channel("pitch"))
+    d = Design.modal("tuned", [[1, 2, 3, 4], [5, 6, 7, 8]], channels)
+    assert d.is_modal and d.gains == [[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]]
+    single = Design.single("analytic", [1, 2, 3, 4])
+    assert not single.is_modal and single.gains == [1.0, 2.0, 3.0, 4.0]
+    with pytest.raises(ValueError, match="one gain row per channel"):
+        Design.modal("tuned", [[1, 2, 3, 4]], channels)
+
+
+def test_a_modal_certificate_is_certified_only_when_every_channel_is():
+    good = {"certified": True, "status": "certified", "decay_rate": 2.0}
+    slow = {"certified": True, "status": "certified", "decay_rate": 0.5}
+    bad = {"certified": False, "status": "not_certified", "decay_rate": None}
+    both = DesignCertificate({"tuned (heave)": good, "tuned (yaw)": slow}).to_dict()
+    assert both["certified"] and both["decay_rate"] == 0.5 and set(both["channels"]) == {"tuned (heave)", "tuned (yaw)"}
+    one_fails = DesignCertificate({"tuned (heave)": good, "tuned (yaw)": bad})
+    assert not one_fails.certified and one_fails.status == "not_certified" and one_fails.to_dict()["decay_rate"] is None
+    # a single loop's certificate is that loop's, unchanged
+    assert DesignCertificate({"analytic": bad}, "analytic").to_dict() is bad
+
+
+def test_design_robustness_puts_the_lead_loop_on_top_and_flags_any_unstable_channel():
+    class M:
+        def __init__(self, status, ms):
+            self.status, self.ms = status, ms
+
+        def to_dict(self):
+            return {"status": self.status, "Ms": self.ms}
+
+    r = DesignRobustness({"tuned (heave)": M("evaluated", 1.5), "tuned (yaw)": M("unstable", None)}, "tuned (heave)", "heave")
+    d = r.to_dict()
+    assert d["Ms"] == 1.5 and d["channel"] == "heave" and d["channels"]["tuned (yaw)"]["status"] == "unstable"
+    assert r.unstable
+    assert DesignRobustness({"analytic": M("evaluated", 1.4)}, "analytic").to_dict() == {"status": "evaluated", "Ms": 1.4}
+
+
+def test_the_verdict_is_the_worst_stage_and_interrupted_when_a_stage_is_missing():
+    ok = {name: StageRecord("ok", "", 0) for name in STAGES}
+    assert RunVerdict.of(ok) == RunVerdict("verified", 0, True)
+    failed = dict(ok, vehicle=StageRecord("failed", "x", 1))
+    assert RunVerdict.of(failed) == RunVerdict("design_failure", 1, True)
+    bad_input = dict(ok, sweep=StageRecord("failed", "x", 2))
+    assert RunVerdict.of(bad_input).exit_code == 2
+    partial = {name: ok[name] for name in STAGES[:3]}
+    assert RunVerdict.of(partial) == RunVerdict("interrupted", 1, False)
+
+
+def test_the_run_job_computes_without_drawing(tmp_path, monkeypatch):
+    """Without the report's writers the driver writes summary.json (its typed result's rendering) and no figure."""
+    import maglev_opt.jobs.run as job
+    from maglev_opt.problem import load_problem
+
+    monkeypatch.setattr(job, "STAGES", ("analytic",))
+    study = job.RunStudy(load_problem(WORKSHEET), tmp_path, progress=job.Progress("w", stream=open(tmp_path / "log", "w")))
+    result = study.run()
+    assert result.status == "interrupted" and result.analytic is not None and result.figures == []
+    stored = json.loads((tmp_path / "summary.json").read_text())
+    assert stored["analytic"]["gains"]["Ka"] == pytest.approx(result.analytic.design.gains.Ka, rel=1e-15)
+    assert stored["stages"]["analytic"]["status"] == "ok"
+    assert not (tmp_path / "figures").exists() and not (tmp_path / "report.html").exists()
