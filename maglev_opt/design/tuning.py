@@ -126,6 +126,9 @@ class Tuner:
             self.model_modes = [(channel.name, channel.mass_factor, None)] * len(self.all_factors)
         # Per-limit tightening of the sampled rows, learnt from the independent check (1 = the limit itself).
         self._tightening: dict[str, float] = {}
+        # The caller's tightening for one solve (solve(bound_scale=...)), in the same row units; the rows hold the
+        # tighter of the two. Kept apart because the independent check learns and resets its own.
+        self._bound_scale: dict[str, float] = {}
         self._solvers: dict = {}
         t0 = time.perf_counter()
         self._build()
@@ -322,11 +325,16 @@ class Tuner:
                 lbg.append(np.full(2 * n, -np.inf)), ubg.append(np.zeros(2 * n))
         return np.concatenate(lbg), np.concatenate(ubg)
 
+    def _row_factor(self, name: str) -> float:
+        """The normalised bound of limit ``name``'s rows: the tighter of the check's tightening and the caller's."""
+        return min(self._tightening.get(name, 1.0), self._bound_scale.get(name, 1.0))
+
     def _bounds(self, rows: np.ndarray) -> np.ndarray:
-        """Normalised bound of each row: 1, or tighter where the independent check found the samples optimistic."""
+        """Normalised bound of each row: 1, or tighter where the independent check found the samples optimistic
+        (or the caller asked for a tighter bound, ``solve(bound_scale=...)``)."""
         out = np.ones(len(rows))
         for group in self._rows.groups:
-            factor = self._tightening.get(group.name, 1.0)
+            factor = self._row_factor(group.name)
             if factor != 1.0:
                 out[(rows >= group.start) & (rows < group.stop)] = factor
         return out
@@ -391,13 +399,27 @@ class Tuner:
     def _row_targets(self) -> list[float]:
         """Targets of the polynomial rows, each its bound backed off by the check's tightening (1 = the bound):
         the upper gain margin's gain raised, the lower one's lowered, the damping raised (below 1)."""
-        lim, t = self.limits, self._tightening
-        return [lim.gain_margin_upper / t.get("upper gain margin", 1.0), lim.gain_margin_lower * t.get("lower gain margin", 1.0),
-                min(lim.damping_min / t.get("closed-loop damping", 1.0), 0.999)]
+        lim, f = self.limits, self._row_factor
+        return [lim.gain_margin_upper / f("upper gain margin"), lim.gain_margin_lower * f("lower gain margin"),
+                min(lim.damping_min / f("closed-loop damping"), 0.999)]
 
-    def solve(self, plant: OperatingPoint | None = None, *, warm_start: dict | None = None) -> TuneResult:
-        """Solve at ``plant`` (default: the problem's), verify independently, and report."""
+    def solve(self, plant: OperatingPoint | None = None, *, warm_start: dict | None = None,
+              bound_scale: dict[str, float] | None = None) -> TuneResult:
+        """Solve at ``plant`` (default: the problem's), verify independently, and report.
+
+        ``bound_scale``: limit name -> factor in (0, 1] on that limit's bound as the NLP poses it (an upper
+        bound times the factor, a lower one divided by it), for this solve. It is the hook for a caller that
+        judges the gains on a model the NLP does not see (the export's sampled-data loop) and needs the NLP
+        to aim inside the bound. The independent check, and so the status, still judge every limit at its own
+        bound. Names are the check's limit names (``Limit.name``); factors above 1 are not accepted.
+        """
         plant = plant or self.model.plant
+        self._bound_scale = {}
+        for name, factor in (bound_scale or {}).items():
+            if not 0 < factor <= 1:
+                raise ValueError(f"bound_scale[{name!r}] = {factor}: a factor must be in (0, 1] (the NLP never loosens a limit)")
+            # Ms, phase and delay margin rows are squares of the limit's figure (|S|^2, |1 + L|^2)
+            self._bound_scale[name] = factor**2 if name in _SQUARED_ROWS else factor
         try:
             ref = self._reference(plant)
         except DesignFailure as exc:
@@ -588,7 +610,7 @@ class Tuner:
             over = (bound / value) if c.sense == "upper" else (value / bound)
             if c.name in _SQUARED_ROWS:
                 ratio, over = ratio**2, over**2  # these rows are squares of the limit's figure
-            current = self._tightening.get(c.name, 1.0)
+            current = self._row_factor(c.name)
             # nlp_value is read from the untightened rows, so ratio is the samples' own shortfall:
             # the factor is set from it, never compounded with the previous one.
             factor = min(current, (1 - backoff) * ratio, current * (1 - backoff) * over)
@@ -641,6 +663,9 @@ class Tuner:
         if self._tightening:
             messages += tuple(f"rows of {name!r} tightened to {factor:.4g} of the limit: the independent check read them higher"
                              for name, factor in self._tightening.items())
+        if self._bound_scale:
+            messages += tuple(f"rows of {name!r} held to {factor:.6g} of the limit at the caller's request (bound_scale)"
+                             for name, factor in self._bound_scale.items())
         return TuneResult(status, gains, objective, constraints, robust_worst, solver_info, analytic, models, warm, messages,
                           "" if self.closed_form else self.spec.objective)
 

@@ -31,7 +31,7 @@ from ..analysis.sampled import (
     simulate_sampled,
 )
 from ..design.codegen import ARM_FLAGS, C_FLAGS, STEP_NAME, firmware_sources, flop_count, generate_step, modal_step_usage, step_usage
-from ..design.digital import euler_law, tustin_law
+from ..design.digital import SampledTuning, euler_law, tune_against_sampled_loop, tustin_law
 from ..errors import UsageError
 from ..model.loop_model import loop_model
 from ..model.sampled import SAMPLED_OUTPUT_NAMES, ChannelLoops, ControlLaw, ModalLaw, SampledLoop, sampled_loop
@@ -322,22 +322,70 @@ def sampling_problem(problem: Problem, period: float) -> Problem:
     return parse_document(problem.source, document)
 
 
-def tune_for_sampling(problem: Problem, period: float) -> tuple[list[float] | None, str, str]:
-    """(gains, status, note) from the tuner (its public API) on :func:`sampling_problem`.
+def tune_for_sampling(problem: Problem, sample_rate_hz: float) -> SampledTuning | None:
+    """The tuner (its public API) driven against the sampled loop at ``sample_rate_hz``: None in worksheet mode.
 
-    The gains are then checked exactly on the sampled loop by :func:`discrete_check`; the NLP itself never
-    sees the sampled model. Gains that the tuner did not verify are returned with their status (nothing computed
-    is dropped), and the exact check says what they reach.
+    The NLP is posed on :func:`sampling_problem` (the hold and computation delay as loop delay); its gains are
+    judged exactly on the sampled loop (:func:`digital_loop`'s limits, every model of the set), and where they
+    miss a limit the NLP's bound is tightened by the difference and the NLP re-solved
+    (:func:`~maglev_opt.design.digital.tune_against_sampled_loop`).
     """
     from ..design.tuning import Tuner
 
     if problem.mode == "worksheet":
-        return None, "skipped", "worksheet mode: the tuner's loop is ideal, it cannot carry the hold's delay"
-    shifted = sampling_problem(problem, period)
-    result = Tuner(shifted).solve()
-    note = (f"tuned with loop.delay = {1e3 * shifted.loop.delay:.6g} ms ({1e3 * (shifted.loop.delay - problem.loop.delay):.6g} ms "
-            f"for hold and computation): {result.status.value}")
-    return (None if result.gains is None else list(result.gains.vector)), result.status.value, note
+        return None
+    tuner = Tuner(sampling_problem(problem, 1.0 / sample_rate_hz))
+    return tune_against_sampled_loop(tuner, tuner.solve(), lambda g: digital_loop(problem, g, sample_rate_hz).limits)
+
+
+def modal_tune_for_sampling(problem: Problem, channels, sample_rate_hz: float) -> list[SampledTuning]:
+    """:func:`tune_for_sampling` of every channel of a modal controller, each on its own sampled loop and models.
+
+    The channels' NLPs are separable (:class:`~maglev_opt.jobs.tune.ModalTuneResult`), so each is tightened on
+    its own: a channel whose first solve meets every sampled limit is not re-solved.
+    """
+    from .tune import modal_tune
+
+    first = modal_tune(sampling_problem(problem, 1.0 / sample_rate_hz))
+    return [tune_against_sampled_loop(tuner, result, lambda g, ch=ch: digital_loop(problem, g, sample_rate_hz, channel=ch).limits)
+            for ch, tuner, result in zip(channels, first.tuners, first.results)]
+
+
+def sampled_tuning_design(problem: Problem, tunings: list[SampledTuning], sample_rate_hz: float, names=None) -> tuple[dict | None, str]:
+    """(designs["tuned_for_sampling"] or None without gains, the note) of one tuning, or of a modal controller's
+    channels (``names``, one tuning each): gains and limits on the sampled loop, the status and every iteration."""
+    from .tune import _STATUS_ORDER as TUNER_STATUS_ORDER  # the modal tuning's own worst-channel rule
+
+    extra = (problem.section("controller").computation_delay + 0.5) / sample_rate_hz
+    labels = names or [None]
+    statuses = [t.status for t in tunings]
+    status = min(statuses, key=_SAMPLED_STATUS_ORDER.index)
+    parts = []
+    for label, t in zip(labels, tunings):
+        worst_name, worst = t.worst
+        where = "" if label is None else f"{label}: "
+        figure = "" if worst is None else f", worst sampled margin {worst:+.3g} ({worst_name})"
+        parts.append(f"{where}{t.status} after {len(t.iterations) - 1} re-solve(s){figure}")
+    note = (f"tuned with loop.delay = {1e3 * (problem.loop.delay + extra):.6g} ms ({1e3 * extra:.6g} ms for hold and computation), "
+            f"bounds tightened until every limit holds on the sampled loop: {status} ({'; '.join(parts)})")
+    if any(t.gains is None for t in tunings):
+        return None, note
+    entry = {"loop": f"sampled at {sample_rate_hz:g} Hz, Tustin pre-warped", "note": note, "status": status,
+             "verified": all(t.verified for t in tunings)}
+    if names is None:
+        t = tunings[0]
+        entry.update(gains=t.gains, limits=t.limits, tuner_status=t.tuner_status, iterations=t.iterations,
+                     chosen_iteration=t.chosen_iteration, stop_reason=t.stop_reason)
+    else:
+        entry.update(gains=[t.gains for t in tunings], limits=[r for n, t in zip(names, tunings) for r in _named(n, t.limits)],
+                     tuner_status=min((t.tuner_status for t in tunings), key=TUNER_STATUS_ORDER.index),
+                     iterations={n: t.iterations for n, t in zip(names, tunings)},
+                     channels={n: {k: v for k, v in t.to_dict().items() if k not in ("limits", "iterations")} for n, t in zip(names, tunings)})
+    return entry, note
+
+
+#: Worst first: a modal design's status is its worst channel's.
+_SAMPLED_STATUS_ORDER = ("failed", "limits_not_met", "limits_met_not_optimal", "verified")
 
 
 def _peaks(response, linear) -> dict:
@@ -743,11 +791,14 @@ def export_study(problem: Problem, design: str, out_dir: Path, *, proofs: bool =
     designs = {"continuous": {"gains": d.gains, "limits": continuous_check(problem, gains), "loop": "continuous"},
                "discretized": {"gains": d.gains, "limits": d.limits, "loop": f"sampled at {fs:g} Hz, Tustin pre-warped"}}
     if retune:
-        tuned, status, note = tune_for_sampling(problem, loop.period)
-        messages.append(note)
-        if tuned is not None:
-            designs["tuned_for_sampling"] = {"gains": tuned, "limits": digital_loop(problem, tuned, fs).limits,
-                                             "loop": f"sampled at {fs:g} Hz, Tustin pre-warped", "note": note, "tuner_status": status}
+        tuning = tune_for_sampling(problem, fs)
+        if tuning is None:
+            messages.append("worksheet mode: the tuner's loop is ideal, it cannot carry the hold's delay; not tuned for sampling")
+        else:
+            entry, note = sampled_tuning_design(problem, [tuning], fs)
+            messages.append(note)
+            if entry is not None:
+                designs["tuned_for_sampling"] = entry
     result = ExportResult(
         problem=problem.name, design=label, gains=d.gains, sample_rate_hz=fs,
         computation_delay=ctrl.computation_delay, precision=ctrl.precision, law=law.to_dict(), continuous=d.continuous,
@@ -834,17 +885,10 @@ def _modal_export_study(problem: Problem, design: str, out_dir: Path, *, proofs:
                               "limits": [r for ch, d in zip(channels, loops) for r in _named(ch.name, continuous_check(problem, d.gains, ch.mode))]},
                "discretized": {"gains": [d.gains for d in loops], "limits": limits, "loop": f"sampled at {fs:g} Hz, Tustin pre-warped"}}
     if retune:
-        from .tune import modal_tune
-
-        shifted = sampling_problem(problem, 1.0 / fs)
-        tuned = modal_tune(shifted)
-        note = (f"every channel tuned with loop.delay = {1e3 * shifted.loop.delay:.6g} ms ({1e3 * (shifted.loop.delay - problem.loop.delay):.6g} ms "
-                f"for hold and computation): {tuned.status}")
+        entry, note = sampled_tuning_design(problem, modal_tune_for_sampling(problem, channels, fs), fs, [ch.name for ch in channels])
         messages.append(note)
-        if tuned.gains is not None:
-            designs["tuned_for_sampling"] = {
-                "gains": tuned.gains, "loop": f"sampled at {fs:g} Hz, Tustin pre-warped", "note": note, "tuner_status": tuned.status,
-                "limits": [r for ch, g in zip(channels, tuned.gains) for r in _named(ch.name, digital_loop(problem, g, fs, channel=ch).limits)]}
+        if entry is not None:
+            designs["tuned_for_sampling"] = entry
     heave = loops[lead]
     result = ExportResult(
         problem=problem.name, design=label, gains=[d.gains for d in loops], sample_rate_hz=fs,
