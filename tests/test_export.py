@@ -218,7 +218,8 @@ def test_run_export_stage_and_its_report_section(tmp_path, monkeypatch):
 
     monkeypatch.setattr(export, "SWEEP_RATES_HZ", (4000.0, 12000.0))
     # the tuner's run with the hold's delay is tested on its own (sampling_problem); here its gains are stood in for
-    monkeypatch.setattr(export, "tune_for_sampling", lambda problem, period: (None, "skipped", "tuner not run in this test"))
+    monkeypatch.setattr(export, "tune_for_sampling",
+                        lambda problem, rate: export.SampledTuning(None, "not_run", [], stop_reason="tuner not run in this test"))
     problem = worksheet(*SHORT, 'controller.sample_rate="4 kHz"')
     study = RunStudy(problem, tmp_path)
     study.gains["tuned"] = [TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")]
