@@ -8,6 +8,10 @@ response is exact at w0 (the gain crossover of the continuous design). The propo
 velocity and acceleration terms are static gains and carry over unchanged; what sampling costs is
 therefore the hold, the computation delay and the anti-aliasing filter's phase, which the discrete
 margins measure.
+
+The other way to a discrete controller, gains tuned against the sampled loop itself, is
+:func:`tune_against_sampled_loop`: the continuous tuner on a delay-shifted loop, its bounds tightened
+until the exact sampled-loop check meets every limit.
 """
 
 from __future__ import annotations

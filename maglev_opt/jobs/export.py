@@ -356,7 +356,7 @@ def sampled_tuning_design(problem: Problem, tunings: list[SampledTuning], sample
     channels (``names``, one tuning each): gains and limits on the sampled loop, the status and every iteration."""
     from .tune import _STATUS_ORDER as TUNER_STATUS_ORDER  # the modal tuning's own worst-channel rule
 
-    extra = (problem.section("controller").computation_delay + 0.5) / sample_rate_hz
+    delay = sampling_problem(problem, 1.0 / sample_rate_hz).loop.delay
     labels = names or [None]
     statuses = [t.status for t in tunings]
     status = min(statuses, key=_SAMPLED_STATUS_ORDER.index)
@@ -366,8 +366,8 @@ def sampled_tuning_design(problem: Problem, tunings: list[SampledTuning], sample
         where = "" if label is None else f"{label}: "
         figure = "" if worst is None else f", worst sampled margin {worst:+.3g} ({worst_name})"
         parts.append(f"{where}{t.status} after {len(t.iterations) - 1} re-solve(s){figure}")
-    note = (f"tuned with loop.delay = {1e3 * (problem.loop.delay + extra):.6g} ms ({1e3 * extra:.6g} ms for hold and computation), "
-            f"bounds tightened until every limit holds on the sampled loop: {status} ({'; '.join(parts)})")
+    note = (f"tuned with loop.delay = {1e3 * delay:.6g} ms ({1e3 * (delay - problem.loop.delay):.6g} ms for hold and computation), "
+            f"the NLP's bound tightened for each limit the sampled loop missed: {status} ({'; '.join(parts)})")
     if any(t.gains is None for t in tunings):
         return None, note
     entry = {"loop": f"sampled at {sample_rate_hz:g} Hz, Tustin pre-warped", "note": note, "status": status,
