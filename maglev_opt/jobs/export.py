@@ -354,8 +354,6 @@ def modal_tune_for_sampling(problem: Problem, channels, sample_rate_hz: float) -
 def sampled_tuning_design(problem: Problem, tunings: list[SampledTuning], sample_rate_hz: float, names=None) -> tuple[dict | None, str]:
     """(designs["tuned_for_sampling"] or None without gains, the note) of one tuning, or of a modal controller's
     channels (``names``, one tuning each): gains and limits on the sampled loop, the status and every iteration."""
-    from .tune import _STATUS_ORDER as TUNER_STATUS_ORDER  # the modal tuning's own worst-channel rule
-
     delay = sampling_problem(problem, 1.0 / sample_rate_hz).loop.delay
     labels = names or [None]
     statuses = [t.status for t in tunings]
@@ -378,7 +376,8 @@ def sampled_tuning_design(problem: Problem, tunings: list[SampledTuning], sample
                      chosen_iteration=t.chosen_iteration, stop_reason=t.stop_reason)
     else:
         entry.update(gains=[t.gains for t in tunings], limits=[r for n, t in zip(names, tunings) for r in _named(n, t.limits)],
-                     tuner_status=min((t.tuner_status for t in tunings), key=TUNER_STATUS_ORDER.index),
+                     # "optimal" when every channel's NLP is, else the channels whose NLP is not, each with its status
+                     tuner_status="; ".join(f"{n}: {t.tuner_status}" for n, t in zip(names, tunings) if t.tuner_status != "optimal") or "optimal",
                      iterations={n: t.iterations for n, t in zip(names, tunings)},
                      channels={n: {k: v for k, v in t.to_dict().items() if k not in ("limits", "iterations")} for n, t in zip(names, tunings)})
     return entry, note
