@@ -181,3 +181,46 @@ def test_modal_worksheet_at_4_khz_meets_every_sampled_limit_in_every_channel():
     entry, _ = sampled_tuning_design(problem, tunings, 4000.0, names)
     assert entry["verified"] and entry["status"] == "verified" and set(entry["iterations"]) == set(names)
     assert all(r["satisfied"] for r in entry["limits"]) and {r["name"].split(":")[0] for r in entry["limits"]} == set(names)
+
+
+# ----------------------------------------------------------------------------- which design the C is
+
+
+def _designs(discretized_ok: bool, tuned: bool | None) -> dict:
+    out = {"discretized": {"limits": [_row("Ms", 1.9 if discretized_ok else 2.1, 2.0)]}}
+    if tuned is not None:
+        out["tuned_for_sampling"] = {"verified": tuned, "limits": [_row("Ms", 1.99 if tuned else 2.01, 2.0)]}
+    return out
+
+
+def test_the_c_is_the_tuned_design_only_when_it_holds_and_the_discretized_one_does_not():
+    from maglev_opt.jobs.export import exported_design
+
+    assert exported_design(_designs(True, True))[0] == "discretized"  # the design asked for, when it holds
+    assert exported_design(_designs(False, True))[0] == "tuned_for_sampling"
+    which, why = exported_design(_designs(False, False))
+    assert which == "discretized" and "misses Ms" in why and "no design tuned for sampling meets" in why
+    assert "give --retune" in exported_design(_designs(False, None))[1]
+
+
+@pytest.mark.slow
+def test_export_with_retune_writes_the_c_of_the_design_that_meets_every_limit(tmp_path):
+    """At 3 kHz the discretized tuned design breaks Ms on the sampled loop; with --retune the C is the design tuned for
+    sampling, every limit of the exported law is met (recomputed here) and the host proof runs on that law."""
+    import json
+
+    from maglev_opt.jobs.export import export_study
+
+    problem = worksheet(*SHORT, 'controller.sample_rate="3 kHz"')
+    result = export_study(problem, "tuned", tmp_path, sweep=False, retune=True)
+    discretized = result.designs["discretized"]["limits"]
+    assert not all(_within(r) for r in discretized), "the discretized design meets every limit at 3 kHz: nothing to retune"
+    tuned = result.designs["tuned_for_sampling"]
+    assert result.exported == "tuned_for_sampling" and tuned["verified"]
+    assert result.gains == tuned["gains"] and [result.law[k] for k in ("Ka", "Kv")] == tuned["gains"][:2]
+    rows = digital_loop(problem, result.gains, 3000.0).limits
+    assert rows == result.limits and all(_within(r) for r in rows if r["name"] != "spectral_radius")
+    assert result.host["status"] == "passed" and result.status == "ok"
+    stored = json.loads((tmp_path / "controller.json").read_text())
+    assert stored["exported"] == "tuned_for_sampling" and stored["gains"] == tuned["gains"]
+    assert "tuned for sampling" in (tmp_path / "README.md").read_text().splitlines()[0]

@@ -17,7 +17,8 @@ def add_parser(sub, add_problem_arguments) -> None:
                    help="the continuous design to make digital: closed form, the tuner's, or a JSON file with gains Ka, Kv, Ki, Kf (SI)")
     p.add_argument("--no-sweep", action="store_true", help="skip the sample-rate sweep")
     p.add_argument("--retune", action="store_true",
-                   help="also tune gains with the hold and computation delay in the tuner's loop and check them on the sampled loop")
+                   help="also tune the gains against the sampled loop (the tuner on the delay-shifted loop, its bounds tightened "
+                        "until the exact sampled-loop check meets every limit); the C is that design when the discretized one misses a limit")
     p.set_defaults(handler=run)
 
 
@@ -81,8 +82,9 @@ def design_table(designs: dict) -> str:
 
 def render(problem, result) -> str:
     show = Display(problem.display)
-    parts = [f"maglev-opt export: {problem.name}, {result.design} design at {result.sample_rate_hz:g} Hz: {result.status}"]
-    rows = [("continuous", _margins_row(result.continuous))]
+    parts = [f"maglev-opt export: {problem.name}, {result.design} design at {result.sample_rate_hz:g} Hz: {result.status}; "
+             f"the C is the {result.exported.replace('_', ' ')} design"]
+    rows = [("continuous (the C's gains)", _margins_row(result.continuous))]
     for name, ch in result.channels.items():  # a modal controller: every channel at its own plant
         rows.append((f"{name} channel, continuous | sampled", f"{_margins_row(ch['continuous'])} | {_margins_row(ch['discrete'])}; "
                                                              f"|z|max {ch['spectral_radius']:.6g}"))

@@ -24,6 +24,7 @@ from functools import cache
 import casadi as ca
 
 from ..model.sampled import COMMAND_NAMES, MEASUREMENT_NAMES, ControlLaw, ModalLaw, modal_step_terms
+from .tuning import tightened_factor
 
 
 def tustin_law(gains, period: float, prewarp: float | None, coil_limit: float = math.inf, anti_windup: bool = True) -> ControlLaw:
@@ -180,11 +181,7 @@ def _tightened(scale: dict[str, float], missed: list[dict], posed: dict, backoff
         nlp = limit.nlp_value if limit.nlp_value is not None else limit.value
         if not (nlp is not None and math.isfinite(nlp) and nlp > 0):
             continue
-        upper = row["sense"] == "upper"
-        ratio = nlp / sampled if upper else sampled / nlp
-        over = bound / sampled if upper else sampled / bound
-        current = out.get(row["name"], 1.0)
-        out[row["name"]] = min(current, (1 - backoff) * ratio, current * (1 - backoff) * over)
+        out[row["name"]] = tightened_factor(nlp, sampled, bound, row["sense"], out.get(row["name"], 1.0), backoff)
     return out
 
 

@@ -95,6 +95,20 @@ class TuneResult:
         }
 
 
+def tightened_factor(nlp: float, value: float, bound: float, sense: str, current: float, backoff: float, power: int = 1) -> float:
+    """The factor on a limit's bound, as the NLP holds it, after a check read ``value`` where the NLP read ``nlp``.
+
+    The NLP holds n <= f * bound (an upper limit; a lower one n >= bound / f). It under-read the check by
+    r = n / v (lower: v / n), so f = (1 - b) r lands the check (1 - b) inside the bound if r holds at the new
+    gains, b the back-off. Where it did not under-read (the solver's own tolerance put it past the bound), f
+    shrinks by (1 - b) bound / v instead, so every miss tightens; f never rises above ``current``. ``power``
+    is 2 for rows that hold the square of the limit's figure.
+    """
+    ratio = (nlp / value) if sense == "upper" else (value / nlp)
+    over = (bound / value) if sense == "upper" else (value / bound)
+    return min(current, (1 - backoff) * ratio**power, current * (1 - backoff) * over**power)
+
+
 class Tuner:
     """Builds the NLP once for a problem's loop structure, model set, scenarios and limits; solves it many times."""
 
@@ -606,14 +620,10 @@ class Tuner:
             nlp, value, bound = c.nlp_value, c.value, c.bound
             if nlp is None or not value or c.name not in {g.name for g in self._rows.groups}:
                 continue
-            ratio = (nlp / value) if c.sense == "upper" else (value / nlp)
-            over = (bound / value) if c.sense == "upper" else (value / bound)
-            if c.name in _SQUARED_ROWS:
-                ratio, over = ratio**2, over**2  # these rows are squares of the limit's figure
             current = self._row_factor(c.name)
-            # nlp_value is read from the untightened rows, so ratio is the samples' own shortfall:
-            # the factor is set from it, never compounded with the previous one.
-            factor = min(current, (1 - backoff) * ratio, current * (1 - backoff) * over)
+            # nlp_value is read from the untightened rows, so the ratio is the samples' own shortfall:
+            # the factor is set from it, never compounded with the previous one. The squared rows hold |S|^2, |1 + L|^2.
+            factor = tightened_factor(nlp, value, bound, c.sense, current, backoff, power=2 if c.name in _SQUARED_ROWS else 1)
             if 0 < factor < current:
                 changed = True
                 self._tightening[c.name] = factor

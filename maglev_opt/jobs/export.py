@@ -107,6 +107,7 @@ class ExportResult:
     files: list = field(default_factory=list)
     structure: str = "decentralized"  # controller.structure; "modal": gains, limits and eigenvalues cover every channel
     channels: dict = field(default_factory=dict)  # modal: each channel's row, plant, gains, margins, eigenvalues, limits, law
+    exported: str = "discretized"  # which design of ``designs`` the C is: see :func:`exported_design`
 
     @property
     def stable(self) -> bool:
@@ -762,6 +763,21 @@ def _named(prefix: str, rows: list[dict]) -> list[dict]:
     return [dict(r, name=f"{prefix}: {r['name']}") for r in rows]
 
 
+def exported_design(designs: dict) -> tuple[str, str]:
+    """(which design the C is, why): the discretized continuous design, unless it misses a limit on the sampled loop
+    and the design tuned for sampling meets every one, exactly (then that one: the C to flash is the one that holds)."""
+    missed = [r["name"] for r in designs["discretized"]["limits"] if not r["satisfied"]]
+    tuned = designs.get("tuned_for_sampling")
+    if not missed:
+        return "discretized", "the C is the continuous design discretized: it meets every limit on the sampled loop"
+    if tuned is not None and tuned.get("verified"):
+        return "tuned_for_sampling", (f"the C is the design tuned for sampling: the discretized design misses {', '.join(missed)} on "
+                                      "the sampled loop, the tuned one meets every limit there")
+    return "discretized", (f"the C is the continuous design discretized, which misses {', '.join(missed)} on the sampled loop"
+                           + ("; no design tuned for sampling meets every limit" if tuned is not None else "; not tuned for sampling"
+                              " (give --retune)"))
+
+
 def export_study(problem: Problem, design: str, out_dir: Path, *, proofs: bool = True, sweep: bool = True,
                  retune: bool = False, gains: list | None = None) -> ExportResult:
     """Make the design digital, write its C, prove the C against the design; everything goes to ``out_dir``.
@@ -775,18 +791,10 @@ def export_study(problem: Problem, design: str, out_dir: Path, *, proofs: bool =
     model = loop_model(problem)
     ctrl = problem.section("controller")
     fs = ctrl.sample_rate_hz
-    d = digital_loop(problem, gains, fs)
-    loop, law, rho = d.loop, d.law, d.spectral_radius
+    d = discretized = digital_loop(problem, gains, fs)
     messages = [_sampling_message(problem, model)]
     if problem.mode == "worksheet":
         messages.append("worksheet mode: the sampled loop uses the physical gust Fd (slip 1 belongs to the continuous algebraic loop)")
-    scenarios = worksheet_scenarios(problem)
-    peaks, responses = {}, {}
-    if rho < 1:
-        for name, sc in scenarios.items():
-            responses[name] = simulate_sampled(loop, law, sc)
-            peaks[name] = _peaks(responses[name], simulate_sampled(loop, law.linear(), sc))
-    checks = {name: _inter_sample_check(loop, responses[name]) for name in ("step", "gust") if name in responses}
     designs = {"continuous": {"gains": d.gains, "limits": continuous_check(problem, gains), "loop": "continuous"},
                "discretized": {"gains": d.gains, "limits": d.limits, "loop": f"sampled at {fs:g} Hz, Tustin pre-warped"}}
     if retune:
@@ -798,14 +806,27 @@ def export_study(problem: Problem, design: str, out_dir: Path, *, proofs: bool =
             messages.append(note)
             if entry is not None:
                 designs["tuned_for_sampling"] = entry
+    exported, why = exported_design(designs)
+    messages.append(why)
+    if exported == "tuned_for_sampling":
+        d = digital_loop(problem, designs[exported]["gains"], fs)
+    loop, law, rho = d.loop, d.law, d.spectral_radius
+    scenarios = worksheet_scenarios(problem)
+    peaks, responses = {}, {}
+    if rho < 1:
+        for name, sc in scenarios.items():
+            responses[name] = simulate_sampled(loop, law, sc)
+            peaks[name] = _peaks(responses[name], simulate_sampled(loop, law.linear(), sc))
+    checks = {name: _inter_sample_check(loop, responses[name]) for name in ("step", "gust") if name in responses}
     result = ExportResult(
         problem=problem.name, design=label, gains=d.gains, sample_rate_hz=fs,
         computation_delay=ctrl.computation_delay, precision=ctrl.precision, law=law.to_dict(), continuous=d.continuous,
         discrete=d.discrete, discretizations=_discretizations(problem, d), eigenvalues=d.eigenvalues, spectral_radius=rho,
         scenarios=peaks, inter_sample=checks, limits=d.limits,
         anti_windup=_anti_windup(loop, law, scenarios["step"]) if rho < 1 else {},
-        sweep=sample_rate_sweep(problem, gains, d.crossover) if sweep else {}, messages=messages,
-        flops=flop_count(law), designs=designs)
+        # the sweep is of the continuous design discretized at each rate: the rate it needs without retuning
+        sweep=sample_rate_sweep(problem, gains, discretized.crossover) if sweep else {}, messages=messages,
+        flops=flop_count(law), designs=designs, exported=exported)
     _write_and_prove(problem, result, loop, law, scenarios, out_dir, proofs, _loop_matrices(loop, law))
     return result
 
@@ -842,7 +863,8 @@ def _write_and_prove(problem: Problem, result: ExportResult, loop, law, scenario
     data = {**result.to_dict(), "period": loop.period, **matrices}
     (out_dir / "controller.json").write_text(json.dumps(finite(data), indent=2) + "\n")
     usage = modal_step_usage(ctrl.precision, law) if isinstance(law, ModalLaw) else step_usage(ctrl.precision)
-    (out_dir / "README.md").write_text(f"# Controller step for {problem.name} ({result.design} design, {result.sample_rate_hz:g} Hz)\n\n" + usage)
+    which = result.design + (" design, tuned for sampling" if result.exported == "tuned_for_sampling" else " design")
+    (out_dir / "README.md").write_text(f"# Controller step for {problem.name} ({which}, {result.sample_rate_hz:g} Hz)\n\n" + usage)
 
 
 def _modal_export_study(problem: Problem, design: str, out_dir: Path, *, proofs: bool, sweep: bool, retune: bool,
@@ -854,7 +876,7 @@ def _modal_export_study(problem: Problem, design: str, out_dir: Path, *, proofs:
     sensors, transforms them into the channels, allocates the channels' commands back and saturates each module;
     it is proven in closed loop against the channels' sampled loops side by side (:class:`ChannelLoops`).
     """
-    from ..vehicle import channel_matrix, modal_channels
+    from ..vehicle import channel_matrix, lead_channel, modal_channels
 
     channels = modal_channels(problem)
     label, gains = (design, [list(g) for g in gains]) if gains is not None else resolve_design(problem, design)
@@ -864,14 +886,28 @@ def _modal_export_study(problem: Problem, design: str, out_dir: Path, *, proofs:
     ctrl = problem.section("controller")
     fs = ctrl.sample_rate_hz
     W = channel_matrix(channels)
-    loops = [digital_loop(problem, g, fs, channel=ch) for ch, g in zip(channels, gains)]
-    law = ModalLaw(tuple(d.law for d in loops), W, problem.limits.coil_ampere_turns, ctrl.anti_windup == "back_calculation")
-    plant = ChannelLoops(tuple(d.loop for d in loops), W)
-    rho = max(d.spectral_radius for d in loops)
-    lead = next((i for i, ch in enumerate(channels) if ch.name == "heave"), 0)
+    discretized = [digital_loop(problem, g, fs, channel=ch) for ch, g in zip(channels, gains)]
+    lead = lead_channel(channels)
     messages = [_sampling_message(problem, loop_model(problem)),
                 f"modal controller: {len(channels)} channels ({', '.join(c.name for c in channels)}), each sampled at its own plant; "
                 f"the top-level margins are the {channels[lead].name} channel's, the limits every channel's"]
+    designs = {"continuous": {"gains": [d.gains for d in discretized], "loop": "continuous",
+                              "limits": [r for ch, d in zip(channels, discretized) for r in _named(ch.name, continuous_check(problem, d.gains, ch.mode))]},
+               "discretized": {"gains": [d.gains for d in discretized], "loop": f"sampled at {fs:g} Hz, Tustin pre-warped",
+                               "limits": [r for ch, d in zip(channels, discretized) for r in _named(ch.name, d.limits)]}}
+    if retune:
+        entry, note = sampled_tuning_design(problem, modal_tune_for_sampling(problem, channels, fs), fs, [ch.name for ch in channels])
+        messages.append(note)
+        if entry is not None:
+            designs["tuned_for_sampling"] = entry
+    exported, why = exported_design(designs)
+    messages.append(why)
+    loops = discretized
+    if exported == "tuned_for_sampling":
+        loops = [digital_loop(problem, g, fs, channel=ch) for ch, g in zip(channels, designs[exported]["gains"])]
+    law = ModalLaw(tuple(d.law for d in loops), W, problem.limits.coil_ampere_turns, ctrl.anti_windup == "back_calculation")
+    plant = ChannelLoops(tuple(d.loop for d in loops), W)
+    rho = max(d.spectral_radius for d in loops)
     scenarios = worksheet_scenarios(problem)
     peaks, checks = {}, {}
     if rho < 1:
@@ -880,14 +916,6 @@ def _modal_export_study(problem: Problem, design: str, out_dir: Path, *, proofs:
         for ch, d in zip(channels, loops):
             checks[f"{ch.name}, step"] = _inter_sample_check(d.loop, simulate_sampled(d.loop, d.law, scenarios["step"]))
     limits = [r for ch, d in zip(channels, loops) for r in _named(ch.name, d.limits)]
-    designs = {"continuous": {"gains": [d.gains for d in loops], "loop": "continuous",
-                              "limits": [r for ch, d in zip(channels, loops) for r in _named(ch.name, continuous_check(problem, d.gains, ch.mode))]},
-               "discretized": {"gains": [d.gains for d in loops], "limits": limits, "loop": f"sampled at {fs:g} Hz, Tustin pre-warped"}}
-    if retune:
-        entry, note = sampled_tuning_design(problem, modal_tune_for_sampling(problem, channels, fs), fs, [ch.name for ch in channels])
-        messages.append(note)
-        if entry is not None:
-            designs["tuned_for_sampling"] = entry
     heave = loops[lead]
     result = ExportResult(
         problem=problem.name, design=label, gains=[d.gains for d in loops], sample_rate_hz=fs,
@@ -896,8 +924,9 @@ def _modal_export_study(problem: Problem, design: str, out_dir: Path, *, proofs:
         eigenvalues=sorted((e for d in loops for e in d.eigenvalues), key=lambda e: -e["abs"]), spectral_radius=rho,
         scenarios=peaks, inter_sample=checks, limits=limits,
         anti_windup=_modal_anti_windup(plant, law, scenarios["step"]) if rho < 1 else {},
-        sweep=modal_sample_rate_sweep(problem, channels, gains, [d.crossover for d in loops]) if sweep else {},
-        messages=messages, flops=flop_count(law), designs=designs, structure="modal",
+        # the sweep is of the continuous design discretized at each rate: the rate it needs without retuning
+        sweep=modal_sample_rate_sweep(problem, channels, gains, [d.crossover for d in discretized]) if sweep else {},
+        messages=messages, flops=flop_count(law), designs=designs, structure="modal", exported=exported,
         channels={ch.name: {"channel": ch.to_dict(), "gains": d.gains, "continuous": d.continuous, "discrete": d.discrete,
                             "spectral_radius": d.spectral_radius, "eigenvalues": d.eigenvalues, "limits": d.limits,
                             "law": d.law.to_dict()} for ch, d in zip(channels, loops)})

@@ -539,7 +539,7 @@ class _Page:
             return self.stage_note("export") + "<p>Without a <code>[controller]</code> table the run makes no digital controller.</p>"
         fields = [("Ms", "Ms", "1"), ("phase margin", "phase_margin", "deg"), ("delay margin", "delay_margin", "ms"),
                   ("lower gain margin", "gain_margin_lower", "1"), ("upper gain margin", "gain_margin_upper", "1")]
-        margins = _table(["nominal plant", "continuous", "digital (Tustin pre-warped)"],
+        margins = _table(["nominal plant", "continuous (the same gains)", "digital (the C's law, Tustin pre-warped)"],
                          [[label, n(f"export/continuous/{key}", kind), n(f"export/discrete/{key}", kind)] for label, key, kind in fields]
                          + [["largest |eigenvalue|", "", n("export/spectral_radius", "1", 7)]])
         channels = list(n.get("export/channels") or {})
@@ -581,8 +581,33 @@ class _Page:
                   ("lowest sample rate meeting every limit", "; ".join(
                       f"{who}: " + (f"{n(f'export/sweep/{key}', '1')} Hz" if n.get(f"export/sweep/{key}") else "none in the sweep")
                       for who, key in (("every model", "lowest_rate_meeting_limits_hz"), ("nominal plant", "lowest_rate_meeting_limits_nominal_hz"))))]
-        return (self.stage_note("export") + margins + "<h3>Designs side by side</h3>" + designs + "<h3>The C and its proofs</h3>"
-                + _pairs(proofs) + self.figures("export"))
+        notes = "".join(f"<li>{escape(m)}</li>" for m in n.get("export/messages") or [])
+        return (self.stage_note("export") + f"<p>The C is the <b>{n.text('export/exported')}</b> design.</p>" + margins
+                + "<h3>Designs side by side</h3>" + designs + self._sampled_tuning() + "<h3>The C and its proofs</h3>"
+                + _pairs(proofs) + (f"<h3>Notes</h3><ul>{notes}</ul>" if notes else "") + self.figures("export"))
+
+    def _sampled_tuning(self) -> str:
+        """The tuner driven against the sampled loop: each NLP solve, the bounds it held and the sampled loop's verdict."""
+        n, base = self.n, "export/designs/tuned_for_sampling"
+        iterations = n.get(f"{base}/iterations")
+        if not iterations:
+            return ""
+        per_channel = iterations if isinstance(iterations, dict) else {"": iterations}
+        rows = []
+        for channel, its in per_channel.items():
+            for i, it in enumerate(its):
+                b = f"{base}/iterations/{channel}/{i}" if channel else f"{base}/iterations/{i}"
+                held = "; ".join(f"{escape(name)} {n(f'{b}/nlp_bounds/{name}/nlp_bound', *display_kind(nb['unit']))} "
+                                 f"(x{n(f'{b}/nlp_bounds/{name}/factor', '1', 6)})" for name, nb in (it.get("nlp_bounds") or {}).items())
+                rows.append([escape(channel or "-"), n(f"{b}/iteration", "1"), n.text(f"{b}/tuner_status", css=True), held or "the limits",
+                             escape(it.get("worst_limit") or "-"), n(f"{b}/worst_margin_to_bound", "1", 3),
+                             escape(", ".join(it.get("missed") or []) or "none")])
+        return ("<h3>Tuned against the sampled loop</h3>"
+                f"<p>Status {n.text(f'{base}/status', css=True)}: every limit met on the sampled loop, exactly: "
+                f"{n.text(f'{base}/verified', css=True)}. Each row is one NLP solve on the delay-shifted loop; where its gains "
+                "missed a limit on the sampled loop, that limit's bound is tightened by how optimistic the NLP was and the NLP "
+                "re-solved warm. Margin to bound: relative, negative past it.</p>"
+                + _table(["channel", "solve", "NLP", "bounds the NLP held", "worst sampled limit", "margin to bound", "missed"], rows))
 
     def _axis(self, i: int, end: str, axis: dict) -> str:
         kind, digits = display_kind(axis["unit"])  # the axis's SI unit decides how it is shown, never its key
