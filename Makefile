@@ -40,6 +40,10 @@ results: $(STAMP)
 	  name=$$(basename $$p .toml); rm -rf results/$$name; \
 	  $(BIN)/maglev-opt run $$p --out results/$$name --workers $(WORKERS) || [ $$? -eq 1 ] || exit 1; \
 	done
+	# The worksheet's controller made digital at 4 kHz: the run's export stage (C, host and Cortex-M4 proofs), ~11 min.
+	rm -rf results/worksheet_4khz
+	$(BIN)/maglev-opt run problems/worksheet.toml --set 'controller.sample_rate="4 kHz"' --set 'problem.name="worksheet_4khz"' \
+	  --out results/worksheet_4khz || [ $$? -eq 1 ]
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -195,3 +195,11 @@ def test_cli_export_modal_end_to_end(tmp_path):
         assert max(e["abs"] for e in ch["eigenvalues"]) == pytest.approx(np.max(np.abs(np.linalg.eigvals(A))), rel=1e-9)
         assert math.isfinite(ch["discrete"]["phase_margin"])
     assert (out / "maglev_step.c").exists() and "W^T" in (out / "README.md").read_text()
+    # anti-windup with the modules' coils saturating: the step scaled until the unsaturated law's coil command peaks at
+    # twice the limit (the linear law scales exactly), the integrator winding up without back-calculation
+    aw = summary["anti_windup"]
+    runs, limit = aw["runs"], problem.limits.coil_ampere_turns
+    assert runs["unsaturated"]["peak_coil_command"] == pytest.approx(aw["scenario"]["overdrive"] * limit, rel=1e-9) or aw["scenario"]["scale"] == 1
+    assert runs["unsaturated"]["peak_coil_command"] >= 2 * limit
+    assert runs["anti_windup"]["peak_coil_command"] == limit and runs["anti_windup"]["samples_at_or_beyond_limit"] > 0
+    assert runs["no_anti_windup"]["peak_sc_current"] > runs["anti_windup"]["peak_sc_current"]

@@ -204,15 +204,19 @@ def test_the_c_is_the_tuned_design_only_when_it_holds_and_the_discretized_one_do
 
 
 @pytest.mark.slow
-def test_export_with_retune_writes_the_c_of_the_design_that_meets_every_limit(tmp_path):
+def test_export_with_retune_writes_the_c_of_the_design_that_meets_every_limit(tmp_path, monkeypatch):
     """At 3 kHz the discretized tuned design breaks Ms on the sampled loop; with --retune the C is the design tuned for
-    sampling, every limit of the exported law is met (recomputed here) and the host proof runs on that law."""
+    sampling, every limit of the exported law is met (recomputed here) and the host proof runs on that law. The output
+    directory is relative (as `make results` gives it): the compilers, which run elsewhere, must still find the C."""
     import json
+    from pathlib import Path
 
     from maglev_opt.jobs.export import export_study
 
     problem = worksheet(*SHORT, 'controller.sample_rate="3 kHz"')
-    result = export_study(problem, "tuned", tmp_path, sweep=False, retune=True)
+    monkeypatch.chdir(tmp_path)
+    result = export_study(problem, "tuned", Path("relative") / "export", sweep=False, retune=True)
+    tmp_path = tmp_path / "relative" / "export"
     discretized = result.designs["discretized"]["limits"]
     assert not all(_within(r) for r in discretized), "the discretized design meets every limit at 3 kHz: nothing to retune"
     tuned = result.designs["tuned_for_sampling"]

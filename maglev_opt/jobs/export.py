@@ -396,15 +396,42 @@ def _peaks(response, linear) -> dict:
             "peak_coil_current_linear": linear.peak("coil_ampere_turns")[1]}
 
 
+#: The anti-windup demonstration drives the coil this far past its limit: the step irregularity is scaled up until the
+#: unsaturated law's coil command peaks at this multiple of the limit (a design tuned to the limit never saturates
+#: on the problem's own step, and anti-windup only acts when the coil saturates).
+ANTI_WINDUP_OVERDRIVE = 2.0
+
+
+def saturating_step(step, unsaturated_peak: float, coil_limit: float) -> tuple[object, float]:
+    """(the step scaled so that the unsaturated coil command peaks at ANTI_WINDUP_OVERDRIVE times the limit, the scale);
+    a step that already drives the coil that far is kept (scale 1)."""
+    from ..vehicle import scaled_scenario
+
+    scale = max(1.0, ANTI_WINDUP_OVERDRIVE * coil_limit / unsaturated_peak) if unsaturated_peak > 0 else 1.0
+    if scale == 1.0:
+        return step, 1.0
+    return dataclasses.replace(scaled_scenario(step, 1.0 / scale), name=f"{step.name} x {scale:.4g}"), scale
+
+
+def _anti_windup_scenario(scale: float, step) -> dict:
+    return {"name": step.name, "scale": scale, "overdrive": ANTI_WINDUP_OVERDRIVE,
+            "why": "the problem's step scaled until the unsaturated law's coil command peaks at "
+                   f"{ANTI_WINDUP_OVERDRIVE:g} x the coil limit, so that the coil saturates" if scale > 1 else "the problem's step"}
+
+
 def _anti_windup(loop: SampledLoop, law: ControlLaw, scenario) -> dict:
     """The step irregularity with the coil saturating: back-calculation, plain integration and the unsaturated law.
 
-    On the nonlinear magnet (K (I0 + Ic)^2 / z^2) when the problem has its operating point, else on the linear plant.
+    On the nonlinear magnet (K (I0 + Ic)^2 / z^2) when the problem has its operating point, else on the linear plant;
+    the step is scaled by :func:`saturating_step` so that the coil saturates.
     """
     runs = {"anti_windup": ControlLaw(**{**law.to_dict(), "anti_windup": True}),
             "no_anti_windup": ControlLaw(**{**law.to_dict(), "anti_windup": False}), "unsaturated": law.linear()}
     nonlinear = loop.plant.magnet_constant is not None and loop.model.structure.stiffness_on_gap
-    out = {"plant": "nonlinear magnet K (I0 + Ic)^2 / z^2" if nonlinear else "linearized magnet", "runs": {}}
+    linear_peak = float(np.max(np.abs(simulate_sampled(loop, law.linear(), scenario).commands[:, 0])))
+    scenario, scale = saturating_step(scenario, linear_peak, law.coil_limit)
+    out = {"plant": "nonlinear magnet K (I0 + Ic)^2 / z^2" if nonlinear else "linearized magnet", "runs": {},
+           "scenario": _anti_windup_scenario(scale, scenario)}
     for name, one in runs.items():
         r = simulate_sampled(loop, one, scenario, nonlinear=nonlinear)
         gap = r.output("gap_error")
@@ -843,6 +870,8 @@ def _write_and_prove(problem: Problem, result: ExportResult, loop, law, scenario
                      matrices: dict) -> None:
     """Write the C (the problem's precision at the top, both under c/), prove it, write controller.json and the README."""
     ctrl = problem.section("controller")
+    # Absolute: the compilers run in their own build directory, where a relative --out would point nowhere.
+    out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     source_dir = out_dir / "c"
     files = generate_step(law, out_dir, ctrl.precision)
@@ -961,11 +990,13 @@ def _modal_peaks(plant: ChannelLoops, law: ModalLaw, scenario) -> dict:
 
 def _modal_anti_windup(plant: ChannelLoops, law: ModalLaw, scenario) -> dict:
     """The step on every channel with the modules saturating: back-calculation through the allocation, plain
-    integration and the unsaturated law (linearized magnet: the channel loops are the rigid body's). The series
+    integration and the unsaturated law (linearized magnet: the channel loops are the rigid body's), the step scaled by
+    :func:`saturating_step` so that the modules' coils saturate. The series
     are the module whose gap error peaks highest; the peaks are over every module (their commands)."""
     runs = {"anti_windup": dataclasses.replace(law, anti_windup=True), "no_anti_windup": dataclasses.replace(law, anti_windup=False),
             "unsaturated": law.linear()}
-    out = {"plant": "linearized magnet, the channels' loops side by side", "runs": {}}
+    scenario, scale = saturating_step(scenario, float(np.max(np.abs(_modal_run(plant, law.linear(), scenario)[1]))), law.coil_limit)
+    out = {"plant": "linearized magnet, the channels' loops side by side", "runs": {}, "scenario": _anti_windup_scenario(scale, scenario)}
     for name, one in runs.items():
         r, coil, sc, gap = _modal_run(plant, one, scenario)
         worst = int(np.argmax(np.max(np.abs(gap), axis=0)))

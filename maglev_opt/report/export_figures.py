@@ -93,7 +93,8 @@ def export_figures(out_dir: Path, problem, result) -> list[str]:
                                         f"{problem.name}, {result.design} design"), out_dir, "sample_rate_sweep")
     if result.anti_windup:
         names += save(anti_windup_step(result.anti_windup["runs"], problem.limits.coil_ampere_turns, d.length, d.ampere_turns,
-                                       f"step irregularity at {result.sample_rate_hz:g} Hz, coil saturating, {result.anti_windup['plant']}"),
+                                       f"{result.anti_windup.get('scenario', {}).get('name', 'step')} at {result.sample_rate_hz:g} Hz, coil saturating, "
+                                       f"{result.anti_windup['plant']}"),
                       out_dir, "anti_windup_step")
     if result.eigenvalues:
         names += save(z_plane(result.eigenvalues, f"discrete closed loop, max |z| = {result.spectral_radius:.6f}"), out_dir, "z_plane")
