@@ -80,7 +80,8 @@ class Numbers:
                        "ampere_turns": ("A", u.ampere_turns, self.show.ampere_turns, 6), "mass": ("kg", u.mass, self.show.mass, 6),
                        "stiffness": ("N/m", f"{u.force}/{u.gain_length}", self.show.stiffness, 7),
                        "current_gain": ("N/A", f"{u.force}/{u.ampere_turns}", self.show.current_gain, 7),
-                       "kf": ("A/m", f"{u.ampere_turns}/{u.gain_length}", self.show.kf, 6)}
+                       "kf": ("A/m", f"{u.ampere_turns}/{u.gain_length}", self.show.kf, 6),
+                       "ampere_turns/s": ("A/s", f"{u.ampere_turns}/s", self.show.ampere_turns, 6)}
         if kind in via_display:
             si, unit, fmt, n = via_display[kind]
             number = fmt(v).split(" ", 1)[0]
@@ -579,7 +580,7 @@ class _Page:
                                                   f"by {n(f'export/inter_sample/{k}/gap_excess', '1', 2)} (relative)")
                     for k in (n.get("export/inter_sample") or {})],
                   ("lowest sample rate meeting every limit", "; ".join(
-                      f"{who}: " + (f"{n(f'export/sweep/{key}', '1')} Hz" if n.get(f"export/sweep/{key}") else "none in the sweep")
+                      f"{who}: " + (f"{n(f'export/sweep/{key}', '1', 6)} Hz" if n.get(f"export/sweep/{key}") else "none in the sweep")
                       for who, key in (("every model", "lowest_rate_meeting_limits_hz"), ("nominal plant", "lowest_rate_meeting_limits_nominal_hz"))))]
         notes = "".join(f"<li>{escape(m)}</li>" for m in n.get("export/messages") or [])
         return (self.stage_note("export") + f"<p>The C is the <b>{n.text('export/exported')}</b> design.</p>" + margins
