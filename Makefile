@@ -20,11 +20,14 @@ run: $(STAMP)
 	$(BIN)/maglev-opt run problems/worksheet.toml --out results/worksheet || { rc=$$?; [ $$rc -eq 1 ] && \
 	  echo "make run: a design failed its checks (exit 1); see results/worksheet/report.html"; [ $$rc -eq 1 ]; }
 
+# One pytest worker per core (pytest-xdist); a file's tests stay on one worker, so its module fixtures
+# (one fast `run` shared by the report tests) run once. TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check maglev_opt tests
