@@ -207,6 +207,10 @@ def inter_sample(loop: SampledLoop, response: SampledResponse, substeps: int = 1
                        response.peak("coil_ampere_turns")[1], max(coil_fine, response.peak("coil_ampere_turns")[1]))
 
 
+#: Samples propagated per matrix product in :func:`linear_sampled_outputs`.
+LINEAR_BLOCK = 64
+
+
 def linear_sampled_outputs(loop: SampledLoop, law: ControlLaw, scenario: Scenario, horizon: float | None = None) -> np.ndarray:
     """Outputs at t_k^- of the unsaturated loop, from its closed-loop matrices alone.
 
@@ -222,14 +226,26 @@ def linear_sampled_outputs(loop: SampledLoop, law: ControlLaw, scenario: Scenari
     E[N:N + m, N:N + m] = np.eye(m)
     E[N:N + m, N + m:] = loop.period * np.eye(m)
     E[N + m:, N + m:] = np.eye(m)
-    # segments of constant slope: the scenario's breakpoints are samples (scenario_samples checked it)
-    changes = [0] + [int(k) + 1 for k in np.nonzero(np.any(slopes[1:] != slopes[:-1], axis=1))[0]] + [len(t) - 1]
-    changes = set(changes)
+    # segments of constant slope: the scenario's breakpoints are samples (scenario_samples checked it); at the
+    # first sample of a segment the scenario's exact value and the segment's slope replace the propagated ones
+    starts = [int(k) + 1 for k in np.nonzero(np.any(slopes[1:] != slopes[:-1], axis=1))[0]]
+    resets = sorted({k for k in starts if 1 <= k < len(slopes)})
     states = np.empty((len(t), N + 2 * m))
     states[0] = np.concatenate([np.zeros(N), w[0], slopes[0] if len(slopes) else np.zeros(m)])
-    for k in range(1, len(t)):
-        states[k] = E @ states[k - 1]
-        if k in changes and k < len(slopes):  # a new segment: the scenario's exact value and the segment's slope
-            states[k, N:] = np.concatenate([w[k], slopes[k]])
+    # x_{k+j} = E^j x_k for j = 1..BLOCK in one product: stepping sample by sample in Python cost 0.1 s a call
+    # (the export's limit checks make thousands); the powers differ from repeated products by rounding only.
+    powers = np.empty((LINEAR_BLOCK, *E.shape))
+    powers[0] = E
+    for j in range(1, LINEAR_BLOCK):
+        powers[j] = E @ powers[j - 1]
+    k, next_reset = 1, 0
+    while k < len(t):
+        while next_reset < len(resets) and resets[next_reset] < k:
+            next_reset += 1
+        stop = min(len(t) - 1, k + LINEAR_BLOCK - 1, resets[next_reset] if next_reset < len(resets) else len(t))
+        states[k:stop + 1] = powers[:stop - k + 1] @ states[k - 1]
+        if next_reset < len(resets) and stop == resets[next_reset]:
+            states[stop, N:] = np.concatenate([w[stop], slopes[stop]])
+        k = stop + 1
     return states[:, :N] @ cl.C.T + states[:, N:N + m] @ cl.D.T
 
