@@ -419,17 +419,17 @@ def _anti_windup_scenario(scale: float, step) -> dict:
                    f"{ANTI_WINDUP_OVERDRIVE:g} x the coil limit, so that the coil saturates" if scale > 1 else "the problem's step"}
 
 
-def _anti_windup(loop: SampledLoop, law: ControlLaw, scenario) -> dict:
+def _anti_windup(loop: SampledLoop, law: ControlLaw, scenario, unsaturated_peak: float) -> dict:
     """The step irregularity with the coil saturating: back-calculation, plain integration and the unsaturated law.
 
     On the nonlinear magnet (K (I0 + Ic)^2 / z^2) when the problem has its operating point, else on the linear plant;
-    the step is scaled by :func:`saturating_step` so that the coil saturates.
+    the step is scaled by :func:`saturating_step` so that the coil saturates; ``unsaturated_peak`` is the unsaturated
+    law's coil command peak on the problem's step (the scenario peaks already hold it).
     """
     runs = {"anti_windup": ControlLaw(**{**law.to_dict(), "anti_windup": True}),
             "no_anti_windup": ControlLaw(**{**law.to_dict(), "anti_windup": False}), "unsaturated": law.linear()}
     nonlinear = loop.plant.magnet_constant is not None and loop.model.structure.stiffness_on_gap
-    linear_peak = float(np.max(np.abs(simulate_sampled(loop, law.linear(), scenario).commands[:, 0])))
-    scenario, scale = saturating_step(scenario, linear_peak, law.coil_limit)
+    scenario, scale = saturating_step(scenario, unsaturated_peak, law.coil_limit)
     out = {"plant": "nonlinear magnet K (I0 + Ic)^2 / z^2" if nonlinear else "linearized magnet", "runs": {},
            "scenario": _anti_windup_scenario(scale, scenario)}
     for name, one in runs.items():
@@ -850,7 +850,7 @@ def export_study(problem: Problem, design: str, out_dir: Path, *, proofs: bool =
         computation_delay=ctrl.computation_delay, precision=ctrl.precision, law=law.to_dict(), continuous=d.continuous,
         discrete=d.discrete, discretizations=_discretizations(problem, d), eigenvalues=d.eigenvalues, spectral_radius=rho,
         scenarios=peaks, inter_sample=checks, limits=d.limits,
-        anti_windup=_anti_windup(loop, law, scenarios["step"]) if rho < 1 else {},
+        anti_windup=_anti_windup(loop, law, scenarios["step"], peaks["step"]["peak_coil_command_linear"]) if rho < 1 else {},
         # the sweep is of the continuous design discretized at each rate: the rate it needs without retuning
         sweep=sample_rate_sweep(problem, gains, discretized.crossover) if sweep else {}, messages=messages,
         flops=flop_count(law), designs=designs, exported=exported)

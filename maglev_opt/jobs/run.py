@@ -106,7 +106,6 @@ class SweepOptions:
             raise UsageError("--scheduler needs --executor dask; fix: add --executor dask, or drop --scheduler")
 
 
-
 class RunStudy:
     """The stages of one run and the :class:`RunResult` they fill (see :func:`maglev_opt.report.run_figures.run_study`).
 
@@ -189,7 +188,6 @@ class RunStudy:
         if design.is_modal:
             return [(f"{design.name} ({ch.name})", self._channel_model(ch), list(g)) for ch, g in zip(design.channels, design.rows)]
         return [(design.name, self._loop_model(), list(design.rows[0]))]
-
 
     # ------------------------------------------------------------------ stages
     def _analytic(self) -> tuple[str, str]:
