@@ -26,9 +26,10 @@ from ..model.loop_model import LoopModel, loop_model
 from ..problem import Problem
 from ..results import RATE, finite
 from ..units import FORCE, LENGTH, from_si
+from ..vehicle import Controller
 from .analytic import GAIN_UNITS
 
-__all__ = ["CHANNELS", "CertificateStudy", "HinfEntry", "RobustStudy", "certificate_study"]
+__all__ = ["CHANNELS", "CertificateStudy", "HinfEntry", "RobustStudy", "certificate_study", "certify_controller"]
 
 #: H-inf channels: name -> (output, input, SI unit of the gain).
 CHANNELS = {"gust_to_gap": ("gap_error", "Fd", "m/N"), "guideway_to_coil": ("coil_ampere_turns", "g", "A/m")}
@@ -431,3 +432,17 @@ def _robust_study(model: LoopModel, gains: Gains, problem: Problem) -> RobustStu
     if not box.degenerate and cert is not None and cert.certified:
         largest, largest_box, largest_cov = search_largest_box(family, box)
     return RobustStudy(box, poly, cert, cov, largest, largest_box, largest_cov, reason)
+
+
+def certify_controller(problem: Problem, controller: Controller, *, model: LoopModel | None = None):
+    """Certify every channel's loop of a controller with gains at its own plant (:func:`certificate_study` each).
+
+    Returns a :class:`~maglev_opt.jobs.run_result.DesignCertificate`: certified when every channel's loop is. The
+    coupled car itself (all channels and the rigid body at once) is certified by the vehicle job.
+    """
+    from .designs import channel_loops
+    from .run_result import DesignCertificate
+
+    loops = {label: certificate_study(problem, g, design=label, model=m)
+             for label, m, g in channel_loops(controller, model or loop_model(problem))}
+    return DesignCertificate(loops, next(iter(loops)) if len(loops) == 1 else None)

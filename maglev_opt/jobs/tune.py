@@ -9,11 +9,10 @@ from dataclasses import dataclass
 from ..design.tuning import Tuner, TuneResult, TuneStatus
 from ..problem import Problem
 from ..results import Limit
-from ..schema.controller import controller_structure
-from ..vehicle import lead_channel
+from ..vehicle import Controller
 from .analytic import analytic_study, units_map
 
-__all__ = ["ModalTuneResult", "TuneStudy", "channel_closed_forms", "design_tuner", "modal_tune", "tune_study", "tuned_design", "violations"]
+__all__ = ["ControllerTuneResult", "TuneStudy", "channel_closed_forms", "tune_controller", "tune_study", "tuned_design", "violations"]
 
 
 @dataclass(frozen=True)
@@ -22,12 +21,22 @@ class TuneStudy:
 
     problem: Problem
     analytic: dict  # the analytic job's dict (gains, plant, scenarios)
-    tuner: Tuner  # a modal design's first channel's
-    result: TuneResult | ModalTuneResult
-    analytic_check: list[Limit] | None  # every limit on the closed form (None in closed-form mode and for a modal design)
-    # A modal design: per channel, the closed form at the channel's plant and every limit of the channel on it.
+    result: ControllerTuneResult
+    # Per channel, the closed form at the channel's plant and every limit of the channel on it (None in closed-form mode).
     channel_closed_forms: dict | None = None  # channel -> Gains
     channel_checks: dict | None = None  # channel -> list[Limit]
+
+    @property
+    def tuner(self) -> Tuner:
+        """The lead channel's tuner (the module loop's for a decentralized controller)."""
+        return self.result.tuners[self.result.controller.lead]
+
+    @property
+    def analytic_check(self) -> list[Limit] | None:
+        """Every limit on the closed form, for a controller of one channel (the module loop); per channel otherwise."""
+        if self.channel_checks is None or len(self.result.channels) != 1:
+            return None
+        return next(iter(self.channel_checks.values()))
 
     def to_dict(self) -> dict:
         out = dict(self.analytic)
@@ -36,64 +45,49 @@ class TuneStudy:
         out["mode"] = self.problem.mode
         out["closed_form_mode"] = self.tuner.closed_form
         out["units"] = dict(units_map(), constraints="the unit of each limit is its own 'unit' field (SI)", objective="SI of the objective")
-        if self.analytic_check is not None:
-            out["analytic_check"] = [c.to_dict() for c in self.analytic_check]
-        if isinstance(self.result, ModalTuneResult):
-            omega_ol = self.analytic["gains"]["omega_ol"]
-            for name, r in zip((c.name for c in self.result.channels), self.result.results):
-                if r.gains is not None:
-                    out["channels"][name]["gains"] = r.gains.to_dict(omega_ol)
-            if out["gains"] is not None:
-                out["gains"] = out["channels"][out["gains_channel"]]["gains"]
-            for name, gains in (self.channel_closed_forms or {}).items():
-                out["channels"][name]["analytic"] = gains.to_dict(omega_ol)
-                out["channels"][name]["analytic_check"] = [c.to_dict() for c in self.channel_checks[name]]
-        elif self.result.gains is not None:
-            out["gains"] = self.result.gains.to_dict(self.analytic["gains"]["omega_ol"])
+        omega_ol = self.analytic["gains"]["omega_ol"]
+        if len(self.result.channels) == 1:  # the module loop: its contract at the top level, as it is
+            if self.analytic_check is not None:
+                out["analytic_check"] = [c.to_dict() for c in self.analytic_check]
+            if self.result.gains is not None:
+                out["gains"] = self.result.results[0].gains.to_dict(omega_ol)
+            return out
+        for name, r in zip(self.result.controller.names, self.result.results):
+            if r.gains is not None:
+                out["channels"][name]["gains"] = r.gains.to_dict(omega_ol)
+        if out["gains"] is not None:
+            out["gains"] = out["channels"][out["gains_channel"]]["gains"]
+        for name, gains in (self.channel_closed_forms or {}).items():
+            out["channels"][name]["analytic"] = gains.to_dict(omega_ol)
+            out["channels"][name]["analytic_check"] = [c.to_dict() for c in self.channel_checks[name]]
         return out
 
 
-def channel_closed_forms(problem: Problem, channels) -> dict:
-    """channel name -> Gains: the worksheet's closed form (the problem's spec) at each modal channel's own plant."""
+def channel_closed_forms(problem: Problem, controller: Controller) -> dict:
+    """channel name -> Gains: the worksheet's closed form (the problem's spec) at each channel's own plant."""
     from ..design.analytic import closed_form_design
 
     spec = problem.spec
     return {c.name: closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, spec.bandwidth).gains
-            for c in channels}
+            for c in controller.channels}
 
 
-def design_tuner(problem: Problem) -> Tuner:
-    """The decentralized tuner: one set of gains for the module loop and, in physics mode, every vehicle mode."""
-    from ..vehicle import tuning_modes
-
-    return Tuner(problem, vehicle_modes=tuning_modes(problem))
-
-
-def tuned_design(problem: Problem) -> TuneResult | ModalTuneResult:
-    """The problem's tuned design, as ``run``, ``tune``, ``certify``, ``vehicle`` and ``export`` all take it.
-
-    ``controller.structure = "modal"``: one tuning per channel (:func:`modal_tune`); otherwise the decentralized
-    tuner. Check ``.ok`` before using the gains: an unverified result is never a design.
-    """
-    if controller_structure(problem) == "modal":
-        return modal_tune(problem)
-    return design_tuner(problem).solve()
+def tuned_design(problem: Problem) -> ControllerTuneResult:
+    """The problem's tuned design, as ``run``, ``tune``, ``certify``, ``vehicle`` and ``export`` all take it: one tuning
+    per channel of :func:`~maglev_opt.vehicle.channel_set` (:func:`tune_controller`). Check ``.ok`` before using the
+    gains: an unverified result is never a design."""
+    return tune_controller(problem)
 
 
 def tune_study(problem: Problem) -> TuneStudy:
-    """Solve the problem's tuning NLP once and check the closed form against the same limits."""
+    """Solve the problem's tuning NLPs once and check each channel's closed form against the same limits."""
     analytic = analytic_study(problem).to_dict()
-    if controller_structure(problem) == "modal":
-        # With the same independent check on each channel's closed form (the worksheet's rule at the channel's
-        # plant), run beside the channel's tuning.
-        result = modal_tune(problem, check_closed_forms=True)
-        closed = channel_closed_forms(problem, result.channels)
-        return TuneStudy(problem, analytic, result.tuners[0], result, None, closed, result.closed_form_checks)
-    tuner = design_tuner(problem)  # the vehicle's modes in the model set (physics mode)
-    result = tuner.solve()
-    # The same independent check on the closed form: which limits the worksheet's design breaks.
-    check = None if tuner.closed_form else tuner.check([analytic["gains"][k] for k in ("Ka", "Kv", "Ki", "Kf")])
-    return TuneStudy(problem, analytic, tuner, result, check)
+    # The same independent check on the closed form at each channel's plant (the worksheet's rule there): which limits
+    # the hand design breaks, run beside the channel's tuning. Closed-form mode poses the closed form itself.
+    result = tune_controller(problem, check_closed_forms=not problem.tune.closed_form)
+    if problem.tune.closed_form:
+        return TuneStudy(problem, analytic, result)
+    return TuneStudy(problem, analytic, result, channel_closed_forms(problem, result.controller), result.closed_form_checks)
 
 
 def _told_apart(value: float, bound: float) -> tuple[str, str]:
@@ -136,29 +130,35 @@ def violations(result) -> str:
     return "; ".join(parts)
 
 
-#: Worst first: the status of a modal tuning is the worst of its channels'.
+#: Worst first: the status of a controller's tuning is the worst of its channels'.
 _STATUS_ORDER = ("failed", "no_feasible_design_found", "iteration_limit", "not_verified", "optimal")
 
 
 @dataclass(frozen=True)
-class ModalTuneResult:
-    """A modal controller (controller.structure = "modal"): one tuning per channel, each verified at its own models.
+class ControllerTuneResult:
+    """One tuning per channel of the controller, each verified at its own models.
 
     Each channel's NLP is separable from the others: its loop, model set and limits involve only its own
-    gains (the channels decouple exactly on the rigid body, :mod:`maglev_opt.vehicle._modal`). The only
-    limits that couple them, each module's gap and coil when a guideway step passes under the car, are
-    checked on the full coupled vehicle (the vehicle stage), exactly.
+    gains (the modal channels decouple exactly on the rigid body, :mod:`maglev_opt.vehicle._channels`; the
+    decentralized controller is one channel). The only limits that couple channels, each module's gap and
+    coil when a guideway step passes under the car, are checked on the full coupled vehicle (the vehicle
+    stage), exactly.
     """
 
-    channels: tuple  # maglev_opt.vehicle.ModalChannel
+    controller: Controller  # the channels; gains only when every channel has them (see :attr:`design`)
     results: tuple[TuneResult, ...]
     problem: Problem | None = None
     closed_form_checks: dict | None = None  # channel -> list[Limit]: each channel's closed form by its own check
+    built: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)  # channel -> Tuner, when tuned here
+
+    @property
+    def channels(self) -> tuple:
+        return self.controller.channels
 
     @functools.cached_property
     def tuners(self) -> tuple[Tuner, ...]:
-        """Each channel's tuner, built on first use in this process (the tunings may have run in workers)."""
-        return tuple(Tuner(self.problem, channel=ch.mode) for ch in self.channels)
+        """Each channel's tuner: the one that solved, when it ran in this process, else built on first use."""
+        return tuple(self.built.get(ch.name) or Tuner(self.problem, **ch.tuner_options) for ch in self.channels)
 
     @property
     def status(self) -> TuneStatus:
@@ -176,8 +176,15 @@ class ModalTuneResult:
         return [list(r.gains.vector) for r in self.results]
 
     @property
+    def design(self) -> Controller | None:
+        """The tuned controller (None when a channel has no gains); check :attr:`ok` before trusting it."""
+        return None if self.gains is None else self.controller.with_gains(self.gains, "tuned")
+
+    @property
     def constraints(self) -> list[Limit]:
-        """Every channel's limits, named by channel, with ``model`` indexing :attr:`models`."""
+        """Every channel's limits, with ``channel`` set (several channels) and ``model`` indexing :attr:`models`."""
+        if len(self.results) == 1:
+            return list(self.results[0].constraints)
         out, offset = [], 0
         for ch, r in zip(self.channels, self.results):
             out += [dataclasses.replace(c, name=f"{ch.name}: {c.name}", model=c.model + offset) for c in r.constraints]
@@ -190,44 +197,61 @@ class ModalTuneResult:
 
     @property
     def models(self) -> list[dict]:
+        if len(self.results) == 1:
+            return list(self.results[0].models)
         return [dict(m, channel=ch.name) for ch, r in zip(self.channels, self.results) for m in r.models]
 
-    def to_dict(self) -> dict:
-        """The tune contract (status, gains, constraints, robustness, models, solver) with every channel under ``channels``.
+    @property
+    def messages(self) -> list[str]:
+        if len(self.results) == 1:
+            return list(self.results[0].messages)
+        return [f"{ch.name}: {m}" for ch, r in zip(self.channels, self.results) for m in r.messages]
 
-        ``gains``, ``robustness``, ``objective`` and ``analytic`` at the top are the heave channel's (the loop the gust
-        reaches: the one the worksheet designs); ``status`` is the worst channel's, ``constraints`` and ``models`` all
-        channels'; ``solver.solve_time_s`` the sum.
+    @property
+    def solver(self) -> dict:
+        return self.results[self.controller.lead].solver
+
+    def to_dict(self) -> dict:
+        """The tune contract (status, gains, constraints, robustness, models, solver).
+
+        A controller of one channel (decentralized) gives that channel's contract as it is. With several channels,
+        every channel is under ``channels``; ``gains``, ``robustness``, ``objective`` and ``analytic`` at the top are
+        the lead (heave) channel's (the loop the gust reaches: the one the worksheet designs); ``status`` is the worst
+        channel's, ``constraints`` and ``models`` all channels'; ``solver.solve_time_s`` the sum.
         """
-        lead = lead_channel(self.channels)
+        if len(self.results) == 1:
+            return self.results[0].to_dict()
+        lead = self.controller.lead
         out = self.results[lead].to_dict()
-        out.update(structure="modal", status=self.status.value, gains_channel=self.channels[lead].name,
-                   constraints=[c.to_dict() for c in self.constraints], models=self.models,
-                   messages=[f"{ch.name}: {m}" for ch, r in zip(self.channels, self.results) for m in r.messages])
+        out.update(structure=self.controller.structure, status=self.status.value, gains_channel=self.channels[lead].name,
+                   constraints=[c.to_dict() for c in self.constraints], models=self.models, messages=self.messages)
         out["solver"] = dict(out["solver"], solve_time_s=sum(r.solver.get("solve_time_s", 0.0) for r in self.results),
                              channels={ch.name: r.solver for ch, r in zip(self.channels, self.results)})
         out["channels"] = {ch.name: dict(r.to_dict(), channel=ch.to_dict()) for ch, r in zip(self.channels, self.results)}
         return out
 
 
-def modal_tune(problem: Problem, *, check_closed_forms: bool = False) -> ModalTuneResult:
-    """Tune every channel of the problem's modal controller (physics mode), each against its mode's model set.
+def tune_controller(problem: Problem, *, check_closed_forms: bool = False) -> ControllerTuneResult:
+    """Tune every channel of the problem's controller (:func:`~maglev_opt.vehicle.channel_set`), each against its model set.
 
     The channels' NLPs are separable, so they run on the cores (:func:`maglev_opt.parallel.fork_map`; each
-    channel's multistart then runs in its worker, in order). ``check_closed_forms``: also every limit of each
-    channel on the closed form at that channel's plant, in the same worker.
+    channel's multistart then runs in its worker, in order; one channel runs here, its multistart on the cores).
+    ``check_closed_forms``: also every limit of each channel on the closed form at that channel's plant, in the
+    same worker.
     """
     from ..parallel import fork_map
-    from ..vehicle import modal_channels
+    from ..vehicle import channel_set
 
-    channels = modal_channels(problem)
-    closed = channel_closed_forms(problem, channels) if check_closed_forms else {}
+    controller = channel_set(problem)
+    closed = channel_closed_forms(problem, controller) if check_closed_forms else {}
+    built: dict = {}  # filled only for channels tuned in this process (kept: building a tuner costs seconds)
 
     def tune_channel(channel):
-        tuner = Tuner(problem, channel=channel.mode)
+        tuner = Tuner(problem, **channel.tuner_options)
+        built[channel.name] = tuner
         result = tuner.solve()
         return result, (tuner.check(closed[channel.name].vector) if check_closed_forms else None)
 
-    outcomes = fork_map(tune_channel, channels)
-    checks = {ch.name: check for ch, (_, check) in zip(channels, outcomes)} if check_closed_forms else None
-    return ModalTuneResult(channels, tuple(r for r, _ in outcomes), problem, checks)
+    outcomes = fork_map(tune_channel, controller.channels)
+    checks = {ch.name: check for ch, (_, check) in zip(controller.channels, outcomes)} if check_closed_forms else None
+    return ControllerTuneResult(controller, tuple(r for r, _ in outcomes), problem, checks, built)

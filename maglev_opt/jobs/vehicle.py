@@ -34,7 +34,7 @@ from ..vehicle import (
     force_free_split,
     force_free_wander,
     marginal_modes,
-    modal_decomposition,
+    decompose_modes,
     nonlinear_vehicle_scenarios,
     passing_step,
     quotient,
@@ -314,7 +314,7 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
         vehicle = coupled_vehicle(model.structure, gains, list(model.loop_parameters), body.magnet, mass_matrix,
                                   geo.axis_rows, body.passive_stiffness, body.passive_damping, body.load_rows, DOF_NAMES, ("Fz", "Fy"),
                                   channels=W, channel_names=names, passive_rail=body.passive_rail)
-        dec = modal_decomposition(body, p.mass, p.stiffness)
+        dec = decompose_modes(body, p.mass, p.stiffness)
         modes = _modal_loops(dec, model, gains, channels)
         form, factor, motion_names = "coupled rigid body", math.cos(veh.cant_angle), ("z", "y", "phi", "theta", "psi")
         n_dof = len(DOF_NAMES)

@@ -172,7 +172,7 @@ def _coupled(X: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
     return np.abs(X) > rtol * scale
 
 
-def modal_decomposition(body: VehicleBody, loop_mass: float, loop_stiffness: float) -> ModalDecomposition:
+def decompose_modes(body: VehicleBody, loop_mass: float, loop_stiffness: float) -> ModalDecomposition:
     """Split the coupled vehicle of ``body`` into its modal loops (exact), and the tuner's factors of each actuated mode.
 
     Parameters
@@ -242,7 +242,7 @@ def tuning_modes(problem) -> tuple[TuningMode, ...]:
 
     plant = loop_model(problem).plant
     body = vehicle_body(problem, plant)
-    dec = modal_decomposition(body, plant.mass, plant.stiffness)
+    dec = decompose_modes(body, plant.mass, plant.stiffness)
     J = body.geometry.axis_rows
     out = []
     for m in dec.modes:

@@ -1,0 +1,182 @@
+"""The controller as a set of channels: what each loop measures, what it drives, and the plant it closes.
+
+A channel runs the one loop's controller (gains Ka, Kv, Ki, Kf) on module combinations of the gaps
+(its ``rows``) and allocates its ampere-turn command back to the modules along the same rows. Every
+controller the tool builds is a list of channels, and every stage (tune, certify, vehicle, export,
+sweep, report) loops over them with one code path:
+
+* **decentralized**: one channel, ``module``, whose rows are the identity: each module runs the module
+  loop on its own gap, all with the same gains. It is tuned once, against the module loop and, in
+  physics mode, every vehicle mode in one model set (a shared design must hold them all).
+* **modal** (decoupling control, as in He, Li and Cui, Math. Probl. Eng. 2015): one channel per
+  actuated rigid-body mode k, measuring the unit combination w_k = J[:, k] / |J[:, k]| (orthonormalized
+  within a coupled block), so w_k . gap is |J[:, k]| times the mode's coordinate. Its loop is the module
+  loop with the mass scaled by the mode's factor (:mod:`._modes`), tuned against that mode's model set.
+
+On a rigid body with rank(J) = 4 actuated coordinates, the decentralized channel also drives the
+12 - 4 = 8 module combinations whose forces cancel on the body: their superconducting integrators see a
+gap error no force can remove and drift for ever (:mod:`._drift`). The modal channels' rows are
+orthonormal and span range(J), so the force-free combinations get no command and carry no integrator.
+Which case a controller is follows from its rows (:meth:`Controller.drives_force_free`), never from a
+flag. The sway channel's passive coupling to roll and every mode's eddy-current damping are not in the
+channels' factors: the vehicle stage's exact check of the full coupled loop is where they count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..model.magnet import OperatingPoint
+from ._geometry import DOF_NAMES, N_MODULES, vehicle_body
+from ._modes import MODE_NAMES, TuningMode, decompose_modes, tuning_modes
+
+GAIN_NAMES = ("Ka", "Kv", "Ki", "Kf")
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One loop of the controller: the module combinations it measures and drives, and the plant it closes."""
+
+    name: str  # "module" (every module's own loop) or the rigid-body mode (heave, sway, pitch, yaw)
+    rows: np.ndarray  # (k, n_modules) unit module combinations, one loop with the channel's gains on each
+    plant: OperatingPoint  # the loop one row closes: the problem's plant as this channel's modules see it
+    mode: TuningMode | None = None  # a modal channel's mode as the tuner's model set takes it
+    vehicle_modes: tuple[TuningMode, ...] = ()  # modes a shared design must also hold (the module channel, physics mode)
+
+    @property
+    def tuner_options(self) -> dict:
+        """Keywords of :class:`~maglev_opt.design.tuning.Tuner` that pose this channel's NLP."""
+        return {"channel": self.mode, "vehicle_modes": self.vehicle_modes}
+
+    def to_dict(self) -> dict:
+        plant = {"mass": self.plant.mass, "stiffness": self.plant.stiffness, "current_gain": self.plant.current_gain}
+        if self.mode is None:
+            return {"name": self.name, "rows": [[float(v) for v in r] for r in self.rows], "plant": plant}
+        return {"name": self.name, "row": [float(v) for v in self.rows[0]], "mass_factor": self.mode.mass_factor,
+                "passive_stiffness": self.mode.passive_stiffness, "load_scale": self.mode.load_scale, "plant": plant}
+
+
+@dataclass(frozen=True)
+class Controller:
+    """The problem's controller: its channels and, once a design is chosen, one [Ka, Kv, Ki, Kf] per channel (SI).
+
+    ``structure`` names how :func:`channel_set` built the channels (``decentralized`` or ``modal``): a label for
+    people and for the JSON, never a switch. ``design`` says where the gains came from (analytic, tuned, a file).
+    """
+
+    structure: str
+    channels: tuple[Channel, ...]
+    gains: tuple[tuple[float, float, float, float], ...] | None = None
+    design: str = ""
+    notes: tuple[str, ...] = field(default=(), compare=False)
+
+    def with_gains(self, gains, design: str) -> Controller:
+        """The same channels with ``gains``: one [Ka, Kv, Ki, Kf] per channel, in channel order."""
+        rows = tuple(tuple(float(g) for g in row) for row in gains)
+        if len(rows) != len(self.channels) or any(len(r) != 4 for r in rows):
+            raise ValueError(f"a design of this controller needs one [Ka, Kv, Ki, Kf] per channel "
+                             f"({', '.join(self.names)}): got {[len(r) for r in rows]}")
+        return dataclasses.replace(self, gains=rows, design=design)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.channels)
+
+    @property
+    def lead(self) -> int:
+        """Index of the channel whose numbers stand for the design at the top level of a report: heave (the loop
+        the gust and the uniform guideway reach, the one the worksheet designs), else the first."""
+        return lead_channel(self.channels)
+
+    @property
+    def measurement(self) -> np.ndarray:
+        """(loops, n_modules): every channel's rows stacked; its transpose is the allocation of the commands."""
+        return np.vstack([c.rows for c in self.channels])
+
+    @property
+    def loop_gains(self) -> list[list[float]]:
+        """[Ka, Kv, Ki, Kf] of every row of :attr:`measurement` (a channel's gains on each of its rows)."""
+        self._require_gains()
+        return [list(g) for c, g in zip(self.channels, self.gains) for _ in range(c.rows.shape[0])]
+
+    @property
+    def loop_names(self) -> tuple[str, ...]:
+        """A name per row of :attr:`measurement`: the channel's, numbered when it has several rows."""
+        return tuple(c.name if c.rows.shape[0] == 1 else f"{c.name}_{i + 1}" for c in self.channels for i in range(c.rows.shape[0]))
+
+    def drives_force_free(self, axis_rows: np.ndarray) -> bool:
+        """Whether some loop acts on module combinations whose forces cancel on the body (J^T w = 0): they then carry
+        integrators that no body motion corrects (the decentralized controller's marginal modes)."""
+        W = self.measurement
+        return np.linalg.matrix_rank(W) > np.linalg.matrix_rank(W @ axis_rows)
+
+    def gains_dict(self) -> dict:
+        """The gains as JSON: ``{Ka, Kv, Ki, Kf}`` for a controller of one channel, else ``{channel: {Ka, ...}}``."""
+        self._require_gains()
+        named = {c.name: dict(zip(GAIN_NAMES, g)) for c, g in zip(self.channels, self.gains)}
+        return next(iter(named.values())) if len(named) == 1 else named
+
+    def _require_gains(self) -> None:
+        if self.gains is None:
+            raise ValueError("the controller has no gains yet: choose a design (maglev_opt.jobs.designs.resolve_design)")
+
+    def to_dict(self) -> dict:
+        return {"structure": self.structure, "design": self.design, "channels": [c.to_dict() for c in self.channels],
+                "gains": None if self.gains is None else {c.name: dict(zip(GAIN_NAMES, g)) for c, g in zip(self.channels, self.gains)}}
+
+
+def channel_plant(plant: OperatingPoint, mode: TuningMode) -> OperatingPoint:
+    """The nominal model of :func:`~maglev_opt.model.uncertainty.mode_models` as an operating point (the tuner's convention)."""
+    g = mode.load_scale if mode.load_scale > 0 else 1.0
+    return OperatingPoint(plant.mass * mode.mass_factor / g, plant.stiffness * (1.0 - mode.passive_stiffness) / g,
+                          plant.current_gain / g, plant.derivation)
+
+
+def lead_channel(channels) -> int:
+    """Index of the channel whose numbers stand for a design at the top level: heave, else the first."""
+    return next((i for i, ch in enumerate(channels) if ch.name == "heave"), 0)
+
+
+def channel_set(problem) -> Controller:
+    """The problem's controller, without gains: the one place that reads ``controller.structure``.
+
+    Worksheet mode is always decentralized (eq. 29-32 drive the body from 12 identical module loops and the body
+    never acts back: there are no coupled modes to control; :func:`~maglev_opt.schema.controller.controller_structure`).
+    """
+    from ..model.loop_model import loop_model
+    from ..schema.controller import controller_structure
+
+    plant = loop_model(problem).plant
+    if controller_structure(problem) == "modal":
+        return Controller("modal", _rigid_body_channels(problem, plant))
+    return Controller("decentralized", (Channel("module", np.eye(N_MODULES), plant, None, tuning_modes(problem)),))
+
+
+def _rigid_body_channels(problem, plant: OperatingPoint) -> tuple[Channel, ...]:
+    """One channel per actuated rigid-body mode, in DOF order (heave, sway, ..., yaw), rows orthonormal spanning range(J)."""
+    body = vehicle_body(problem, plant)
+    dec = decompose_modes(body, plant.mass, plant.stiffness)
+    modes = {m.name: m for m in tuning_modes(problem)}
+    J = body.geometry.axis_rows
+    out = []
+    for block in dec.blocks:
+        basis = []
+        for k in block.dofs:
+            name = MODE_NAMES[DOF_NAMES[k]]
+            if name not in modes:
+                continue  # not actuated (roll on this geometry): no channel
+            w = J[:, k].copy()
+            for b in basis:  # Gram-Schmidt within the block (blocks are orthogonal to each other already)
+                w -= (b @ w) * b
+            w /= np.linalg.norm(w)
+            basis.append(w)
+            out.append(Channel(name, w[None, :], channel_plant(plant, modes[name]), modes[name]))
+    rows = np.vstack([c.rows for c in out])
+    # The channels must span exactly the actuated combinations range(J): no force-free combination is driven.
+    if rows.shape[0] != np.linalg.matrix_rank(J) or not np.allclose(rows @ rows.T, np.eye(rows.shape[0]), atol=1e-12):
+        raise ValueError(f"the modal channels ({rows.shape[0]}) do not form an orthonormal basis of the "
+                         f"{np.linalg.matrix_rank(J)} actuated module combinations")
+    return tuple(out)
