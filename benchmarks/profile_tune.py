@@ -56,14 +56,14 @@ def profile(kind: str = "module") -> list[tuple[str, float]]:
     from maglev_opt.problem import load_problem
 
     rows = [("imports (fresh interpreter: tuning, problem)", import_seconds())]
-    if kind == "module":
+    if kind == "module":  # the module loop alone (9 models): what a sweep point tunes
         problem = load_problem(ROOT / "problems" / "worksheet.toml", ['controller.structure="decentralized"'])
         make = [lambda: Tuner(problem)]
     else:
-        from maglev_opt.vehicle import modal_channels
+        from maglev_opt.vehicle import channel_set
 
         problem = load_problem(ROOT / "problems" / "worksheet.toml")
-        make = [lambda ch=ch: Tuner(problem, channel=ch.mode) for ch in modal_channels(problem)]
+        make = [lambda ch=ch: Tuner(problem, **ch.tuner_options) for ch in channel_set(problem).channels]
     profiler = cProfile.Profile()
     t0 = time.perf_counter()
     profiler.enable()

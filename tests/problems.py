@@ -38,3 +38,27 @@ IDEAL_LOOP = ('loop.coil_time_constant="0 s"', 'loop.delay="0 s"', 'loop.sensor_
 def worksheet_ideal(*overrides: str):
     """The worksheet in physics mode with the ideal loop of sections 1-3 (no coil lag, sensor filter or delay)."""
     return load_problem(WORKSHEET, [*IDEAL_LOOP, *overrides])
+
+
+def module_design(problem, gains=None, design: str = "analytic"):
+    """The decentralized controller (every module its own loop) with ``gains`` [Ka, Kv, Ki, Kf] (SI), default the
+    module loop's closed form: the design tests of the module loop and of the car's marginal modes mean."""
+    from maglev_opt.vehicle import channel_set
+
+    module = channel_set(problem, structure="decentralized")
+    return module.with_gains([_module_closed_form(problem) if gains is None else gains], design)
+
+
+def _module_closed_form(problem):
+    from maglev_opt.design.analytic import closed_form_design
+    from maglev_opt.model.loop_model import loop_model
+
+    p = loop_model(problem).plant
+    return closed_form_design(p.mass, p.stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth).gains.vector
+
+
+def module_study(problem, gains=None, **options):
+    """:func:`~maglev_opt.jobs.vehicle.vehicle_study` of :func:`module_design` (the decentralized controller)."""
+    from maglev_opt.jobs.vehicle import vehicle_study
+
+    return vehicle_study(problem, module_design(problem, gains), **options)

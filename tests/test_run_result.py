@@ -6,25 +6,24 @@ import json
 
 import pytest
 
-from maglev_opt.jobs.run_result import STAGES, Design, DesignCertificate, DesignRobustness, RunVerdict, StageRecord
+from maglev_opt.jobs.run_result import STAGES, DesignCertificate, DesignRobustness, RunVerdict, StageRecord
+from maglev_opt.problem import load_problem
+from maglev_opt.vehicle import channel_set
 from problems import ROOT
 
 WORKSHEET = ROOT / "problems" / "worksheet.toml"
 
 
-class _Channel:
-    def __init__(self, name):
-        self.name = name
-
-
-def test_a_modal_design_has_one_gain_row_per_channel():
-    channels = (_Channel("heave"), _Channel("pitch"))
-    d = Design.modal("tuned", [[1, 2, 3, 4], [5, 6, 7, 8]], channels)
-    assert d.is_modal and d.gains == [[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]]
-    single = Design.single("analytic", [1, 2, 3, 4])
-    assert not single.is_modal and single.gains == [1.0, 2.0, 3.0, 4.0]
-    with pytest.raises(ValueError, match="one gain row per channel"):
-        Design.modal("tuned", [[1, 2, 3, 4]], channels)
+def test_a_design_has_one_gain_row_per_channel():
+    modal = channel_set(load_problem(WORKSHEET))
+    d = modal.with_gains([[1, 2, 3, 4], [5, 6, 7, 8], [1, 1, 1, 1], [2, 2, 2, 2]], "tuned")
+    assert d.names == ("heave", "sway", "pitch", "yaw") and d.gains[1] == (5.0, 6.0, 7.0, 8.0) and d.design == "tuned"
+    assert d.gains_dict()["sway"] == {"Ka": 5.0, "Kv": 6.0, "Ki": 7.0, "Kf": 8.0}
+    single = channel_set(load_problem(WORKSHEET), structure="decentralized").with_gains([[1, 2, 3, 4]], "analytic")
+    assert single.names == ("module",) and single.gains_dict() == {"Ka": 1.0, "Kv": 2.0, "Ki": 3.0, "Kf": 4.0}
+    assert single.loop_gains == [[1.0, 2.0, 3.0, 4.0]] * 12 and single.loop_names == tuple(str(i) for i in range(1, 13))
+    with pytest.raises(ValueError, match="one \\[Ka, Kv, Ki, Kf\\] per channel"):
+        modal.with_gains([[1, 2, 3, 4]], "tuned")
 
 
 def test_a_modal_certificate_is_certified_only_when_every_channel_is():

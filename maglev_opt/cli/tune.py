@@ -17,28 +17,28 @@ def add_parser(sub, add_problem_arguments) -> None:
 
 
 def run(args) -> int:
-    from ..jobs.tune import ModalTuneResult, tune_study, violations
+    from ..jobs.tune import tune_study, violations
     from .main import dumps, load_study_problem, write_outputs
 
     problem = load_study_problem(args)
     study = tune_study(problem)
     result, out = study.result, study.to_dict()
     if args.out is not None:
-        # A modal design's figures are its heave channel's loop (the loop the gust and the uniform guideway reach).
-        shown = result.results[0] if isinstance(result, ModalTuneResult) else result
+        # The figures are the lead channel's loop: the module loop, or heave (the loop the gust and the uniform guideway reach).
+        shown = result.results[result.controller.lead]
         write_outputs(args.out, out, problem, lambda d: write_figures(d, problem, study.tuner, shown, study.analytic))
     if not result.ok:
         raise DesignFailure(f"tuning {result.status.value}: " + (violations(result) or result.solver.get("return_status", "")), out)
     if args.json:
         print(dumps(out))
-    elif isinstance(result, ModalTuneResult):
-        print(f"maglev-opt tune: {problem.name}: modal controller, {result.status.value}")
+    elif len(result.channels) > 1:
+        print(f"maglev-opt tune: {problem.name}: {result.controller.structure} controller, {result.status.value}")
         for channel, r in zip(result.channels, result.results):
             closed = {"gains": study.channel_closed_forms[channel.name].to_dict()}  # the closed form at the channel's plant
             print(f"\nchannel {channel.name} (mass factor {channel.mode.mass_factor:.4g}):\n"
                   + text_report(problem, r, closed, study.channel_checks[channel.name]))
     else:
-        print(text_report(problem, result, study.analytic, study.analytic_check))
+        print(text_report(problem, result.results[0], study.analytic, study.analytic_check))
     return 0
 
 

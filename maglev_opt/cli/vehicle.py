@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..display import Display, table
-from ..errors import DesignFailure, UsageError
+from ..errors import DesignFailure
 
 # The job and its figures are imported where they are used: building the parser (--help) imports no numerics.
 
@@ -13,34 +13,18 @@ from ..errors import DesignFailure, UsageError
 def add_parser(sub, add_problem_arguments) -> None:
     p = sub.add_parser("vehicle", help="12 canted modules: heave/sway/pitch/yaw, nonlinear validation, ride quality, certificate")
     add_problem_arguments(p)
-    p.add_argument("--design", choices=("analytic", "tuned"), default="analytic", help="where the gains come from (default analytic)")
+    p.add_argument("--design", default="analytic", metavar="analytic|tuned|FILE.json",
+                   help="where the gains come from (default analytic: the closed form at each channel's plant)")
     p.set_defaults(handler=run)
 
 
-def _gains(problem, design: str) -> tuple[list | None, tuple | None]:
-    """(gains, modal channels or None) of ``--design``: the closed form (None), or the tuned design (which must verify)."""
-    if design == "analytic":
-        return None, None
-    try:
-        from ..jobs.tune import ModalTuneResult, tuned_design
-    except ImportError:
-        raise UsageError("--design tuned needs the tuner (maglev_opt.design.tuning), which is not installed; use --design analytic") from None
-    result = tuned_design(problem)  # the same design as `tune` and `run`
-    if not result.ok or result.gains is None:
-        raise DesignFailure(f"the tuner did not return an optimal design ({result.status.value}); nothing to put on the vehicle",
-                            result.to_dict())
-    if isinstance(result, ModalTuneResult):
-        return result.gains, result.channels
-    return result.gains.vector, None
-
-
 def run(args) -> int:
+    from ..jobs.designs import resolve_design
     from ..jobs.vehicle import vehicle_study
     from .main import emit, load_study_problem
 
     problem = load_study_problem(args)
-    gains, channels = _gains(problem, args.design)
-    study = vehicle_study(problem, gains=gains, design=args.design, channels=channels)
+    study = vehicle_study(problem, resolve_design(problem, args.design))  # the same design as every sub-command's
     result = study.to_dict()
     emit(args, problem, result, lambda: render(study, result), lambda out: _write_figures(study, out))
     if study.failures:

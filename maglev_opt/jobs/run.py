@@ -30,16 +30,14 @@ from ..errors import MaglevError, ProblemError
 from ..interrupts import on_interrupt, stage
 from ..problem import Problem
 from ..results import finite
-from ..schema.controller import controller_structure
-from ..vehicle import lead_channel
+from ..vehicle import Controller, channel_set
 from .analytic import analytic_study
+from .designs import channel_loops, resolve_design
 from .run_result import (
     DESIGNS,
     INTERRUPTED,
     NOT_RUN,
     STAGES,
-    Design,
-    DesignCertificate,
     DesignRobustness,
     RunResult,
     RunVerdict,
@@ -151,10 +149,8 @@ class RunStudy:
         self.draw = figures
         self.report = report
         self.model = None  # the problem's LoopModel, set by the analytic stage
-        self.structure = controller_structure(problem)
-        self.channels: tuple = ()  # the modal controller's channels (maglev_opt.vehicle.ModalChannel), when modal
-        self.designs: dict[str, Design] = {}  # every design that exists, by name (DESIGNS)
-        self.vehicle_only: dict[str, Design] = {}  # designs shown on the vehicle only (the closed form per modal channel)
+        self.designs: dict[str, Controller] = {}  # every design that exists, by name (DESIGNS)
+        self.vehicle_only: dict[str, Controller] = {}  # designs shown on the vehicle only (the problem's own closed form)
         self.result = RunResult(problem)
         self._running: str | None = None  # the stage whose progress line is open
 
@@ -233,7 +229,7 @@ class RunStudy:
     def _checkpoint(self) -> None:
         """The finished stages' typed state, for ``--resume``: pickled atomically beside summary.json."""
         state = {"digest": self.problem.digest(), "stages": dict(self.result.stages), "result": self.result,
-                 "designs": self.designs, "vehicle_only": self.vehicle_only, "channels": self.channels, "model": self.model}
+                 "designs": self.designs, "vehicle_only": self.vehicle_only, "model": self.model}
         path = self._checkpoint_path()
         tmp = path.with_name(path.name + ".tmp")
         try:
@@ -269,7 +265,7 @@ class RunStudy:
         self.result.stages = {name: state["stages"][name] for name in done}
         self.result.verdict = RunVerdict("running", None, False)
         self.designs, self.vehicle_only = state["designs"], state["vehicle_only"]
-        self.channels, self.model = state["channels"], state["model"]
+        self.model = state["model"]
         return done
 
     def _stage(self, index: int, name: str, body) -> None:
@@ -304,81 +300,58 @@ class RunStudy:
             self.model = loop_model(self.problem)
         return self.model
 
-    def _channel_model(self, channel):
-        """The problem's loop at one modal channel's plant (the mode's mass factor): the loop that channel closes."""
-        return dataclasses.replace(self._loop_model(), plant=channel.plant)
-
-    def _loops(self, design: Design) -> list[tuple[str, object, list[float]]]:
-        """(label, loop model, gains) of every single loop a design closes: one (decentralized), one per channel (modal)."""
-        if design.is_modal:
-            return [(f"{design.name} ({ch.name})", self._channel_model(ch), list(g)) for ch, g in zip(design.channels, design.rows)]
-        return [(design.name, self._loop_model(), list(design.rows[0]))]
+    def _loops(self, design: Controller) -> list[tuple[str, object, list[float]]]:
+        """(label, loop model, gains) of every channel's own loop (:func:`~maglev_opt.jobs.designs.channel_loops`)."""
+        return channel_loops(design, self._loop_model())
 
     # ------------------------------------------------------------------ stages
     def _analytic(self) -> tuple[str, str]:
         study = analytic_study(self.problem)
         self.model = study.model
         self.result.analytic = study
-        self.designs["analytic"] = Design.single("analytic", study.design.gains.vector)
+        # The module loop's closed form (the worksheet's design) on every module: the decentralized controller.
+        module = channel_set(self.problem, structure="decentralized").with_gains([study.design.gains.vector], "analytic")
+        self.designs["analytic"] = module
         if not study.evaluation.stable:
             return "failed", f"the closed-form design is unstable on this loop (spectral abscissa {study.evaluation.system.spectral_abscissa:.4g} 1/s)"
-        if self.structure == "modal":
-            from ..vehicle import modal_channels
-            from .tune import channel_closed_forms
-
-            self.channels = modal_channels(self.problem)
-            # The worksheet's closed form at each channel's own plant: the modal structure with the hand design,
+        own = resolve_design(self.problem, "analytic")
+        if own.names != module.names:
+            # The worksheet's closed form at each channel's own plant: the problem's structure with the hand design,
             # shown on the vehicle beside the decentralized closed form (same design rule, the other structure).
-            closed = channel_closed_forms(self.problem, self.channels)
-            self.vehicle_only = {"analytic_modal": Design.modal("analytic_modal", [closed[c.name].vector for c in self.channels],
-                                                                self.channels)}
+            self.vehicle_only = {f"analytic_{own.structure}": dataclasses.replace(own, design=f"analytic_{own.structure}")}
         return "ok", ""
 
     def _omega_ol(self) -> float | None:
         return self.result.analytic.design.omega_ol if self.result.analytic is not None else None
 
     def _tune(self) -> tuple[str, str]:
+        """One tuning per channel of the problem's controller; the lead channel's responses stand for the design."""
         if not self.problem.tune.closed_form and not (self.problem.has("tune") or self.problem.has("constraints")):
             # With no limits the "optimum" is wherever the gain bounds let the gust peak shrink most:
             # not a design anyone asked for, so not one to carry into the certificate and vehicle stages.
             return "skipped", "the problem has no [tune] or [constraints] table: nothing to tune against"
-        if self.structure == "modal":
-            return self._tune_modal()
-        from .tune import design_tuner
+        from .tune import tune_controller
 
-        tuner = design_tuner(self.problem)
-        result = tuner.solve()
-        self.result.tune = TuneStage(result, tuner.closed_form, self._omega_ol())
-        if result.gains is None:
-            return "failed", f"{result.status.value}: no gains ({result.solver.get('return_status', 'no solver status')})"
-        self.designs["tuned"] = Design.single("tuned", result.gains.vector)
-        ev = evaluate_design(self._loop_model(), worksheet_scenarios(self.problem), result.gains.vector, self.problem.scenarios.descent.duration)
-        self.result.tune = dataclasses.replace(self.result.tune, nominal={"": ev})
-        if not result.ok:
-            violated = violations(result)
-            return "failed", f"{result.status.value}" + (f": {violated}" if violated else "")
-        return "ok", result.status.value
-
-    def _tune_modal(self) -> tuple[str, str]:
-        """One tuning per channel of the modal controller; the heave channel's responses stand for the design in the figure."""
-        from .tune import modal_tune
-
-        result = modal_tune(self.problem)
-        self.channels = result.channels
-        self.result.tune = TuneStage(result, False, self._omega_ol())
-        if result.gains is None:
+        result = tune_controller(self.problem)
+        self.result.tune = TuneStage(result, self.problem.tune.closed_form, self._omega_ol())
+        if result.design is None:
             missing = [ch.name for ch, r in zip(result.channels, result.results) if r.gains is None]
-            return "failed", f"{result.status.value}: no gains for the {', '.join(missing)} channel(s)"
-        self.designs["tuned"] = Design.modal("tuned", result.gains, result.channels)
+            return "failed", f"{result.status.value}: no gains" + (
+                f" for the {', '.join(missing)} channel(s)" if len(result.channels) > 1 else
+                f" ({result.results[0].solver.get('return_status', 'no solver status')})")
+        self.designs["tuned"] = result.design
         scenarios = worksheet_scenarios(self.problem)
-        nominal = {ch.name: evaluate_design(self._channel_model(ch), scenarios, g, self.problem.scenarios.descent.duration)
-                   for ch, g in zip(result.channels, result.gains)}
+        nominal = {name: evaluate_design(model, scenarios, g, self.problem.scenarios.descent.duration)
+                   for name, (_, model, g) in zip(result.design.names, self._loops(result.design))}
         self.result.tune = dataclasses.replace(self.result.tune, nominal=nominal)
-        names = ", ".join(ch.name for ch in result.channels)
         if not result.ok:
             violated = violations(result)
             return "failed", f"{result.status.value}" + (f": {violated}" if violated else "")
-        return "ok", f"{result.status.value}: modal controller, channels {names}, each verified at its {len(result.results[0].models)} models"
+        if len(result.channels) == 1:
+            return "ok", result.status.value
+        names = ", ".join(result.design.names)
+        return "ok", (f"{result.status.value}: {result.controller.structure} controller, channels {names}, "
+                      f"each verified at its {len(result.results[0].models)} models")
 
     def _robustness(self) -> tuple[str, str]:
         if not self.designs:
@@ -390,9 +363,9 @@ class RunStudy:
             loops = {}
             for label, model, g in self._loops(design):
                 loops.update(design_margins(model, {label: g}))
-            if design.is_modal:  # the design's entry is its lead channel's, with every channel beside it
-                channel = design.channels[lead_channel(design.channels)].name
-                out[name] = DesignRobustness(loops, f"{name} ({channel})", channel)
+            if len(design.channels) > 1:  # the design's entry is its lead channel's, with every channel beside it
+                lead = design.names[design.lead]
+                out[name] = DesignRobustness(loops, f"{name} ({lead})", lead)
             else:
                 out[name] = DesignRobustness(loops, name)
         self.result.robustness = out
@@ -404,13 +377,10 @@ class RunStudy:
     def _certificate(self) -> tuple[str, str]:
         if not self.designs:
             return "skipped", "no design to certify"
-        from .certify import certificate_study
+        from .certify import certify_controller
 
-        out = {}
-        for name, design in self.designs.items():
-            loops = {label: certificate_study(self.problem, g, design=label, model=model) for label, model, g in self._loops(design)}
-            # A modal design is certified when every channel's loop is (the vehicle stage certifies the coupled loop itself).
-            out[name] = DesignCertificate(loops, None if design.is_modal else name)
+        # A design is certified when every channel's loop is (the vehicle stage certifies the coupled loop itself).
+        out = {name: certify_controller(self.problem, design, model=self._loop_model()) for name, design in self.designs.items()}
         self.result.certificate = out
         problems = [f"{name}: {c.status}" for name, c in out.items() if not c.certified]
         return ("failed", "; ".join(problems)) if problems else ("ok", "")
@@ -424,7 +394,7 @@ class RunStudy:
         chosen, why = self._chosen_design()
         out, problems, others = {}, [], []
         for name, design in {**self.designs, **self.vehicle_only}.items():
-            study = vehicle_study(self.problem, gains=design.gains, design=name, channels=design.channels or None)
+            study = vehicle_study(self.problem, design)
             out[name] = study
             (problems if name == chosen else others).extend(f"{name}: {f}" for f in study.failures)
         self.result.vehicle = out
@@ -437,8 +407,9 @@ class RunStudy:
         """The design the study stands behind: the tuned one when its tuning is verified, else the closed form."""
         tune = self.result.stages.get("tune")
         if "tuned" in self.designs and tune is not None and tune.status == "ok":
-            if self.channels:
-                return "tuned", (f"controller.structure = \"modal\": every channel ({', '.join(c.name for c in self.channels)}) tuned and "
+            tuned = self.designs["tuned"]
+            if len(tuned.channels) > 1:
+                return "tuned", (f"controller.structure = \"{tuned.structure}\": every channel ({', '.join(tuned.names)}) tuned and "
                                  "verified at its own models, no force-free integrator left to drift")
             models = self.result.tune.result.models if self.result.tune is not None else []
             modes = sorted({m["mode"] for m in models if m.get("mode", "module loop") != "module loop"})
@@ -467,7 +438,8 @@ class RunStudy:
             if bar is not None:
                 bar.close()
         # A sweep point is the module loop at that mass and gap (its 9 models): with a modal controller, not its channels.
-        scope = "; each point is the module loop (decentralized), not the modal channels" if self.channels else ""
+        own = channel_set(self.problem)
+        scope = "" if all(c.per_module for c in own.channels) else f"; each point is the module loop (decentralized), not the {own.structure} channels"
         self.result.sweep = result
         self.result.sweep_scope = "the module loop at each grid point, over its uncertainty models" + scope
         out = result.to_dict()
@@ -487,13 +459,12 @@ class RunStudy:
             return "skipped", "no design to export"
         from .export import export_study
 
-        design = self.designs["tuned" if "tuned" in self.designs else "analytic"]
-        # A modal controller's closed form is not one row per channel: export resolves it itself (the channels' closed forms).
-        gains = None if self.structure == "modal" and not design.is_modal else design.gains
+        # The tuned design, else the problem's own closed form (its structure: the closed form at each channel's plant).
+        design = self.designs["tuned"] if "tuned" in self.designs else resolve_design(self.problem, "analytic")
         # retune: the report shows the continuous, the discretized and the tuned-for-sampling designs side by side
-        result = export_study(self.problem, design.name, self.out / "export", gains=gains, retune=True)
+        result = export_study(self.problem, design, self.out / "export", retune=True)
         self.result.export = result
         if result.status != "ok":
             failed = [r["name"] for r in result.limits if not r["satisfied"]]
-            return "failed", f"{design.name} design at {result.sample_rate_hz:g} Hz: {result.status}" + (f" ({', '.join(failed)})" if failed else "")
-        return "ok", f"{design.name} design at {result.sample_rate_hz:g} Hz"
+            return "failed", f"{design.design} design at {result.sample_rate_hz:g} Hz: {result.status}" + (f" ({', '.join(failed)})" if failed else "")
+        return "ok", f"{design.design} design at {result.sample_rate_hz:g} Hz"

@@ -22,7 +22,6 @@ from ..analysis.robustness import ROBUSTNESS_UNITS
 from ..model.loop_model import CORRECTIONS, VEHICLE_CORRECTIONS, WORKSHEET_SLIPS
 from ..problem import Problem
 from ..results import RATE, si
-from ..vehicle import lead_channel
 from .analytic import GAIN_UNITS, AnalyticStudy, units_map
 
 #: Stages in the order they run; each later one uses what the earlier ones produced, when they produced it.
@@ -31,7 +30,7 @@ DESIGNS = ("analytic", "tuned")
 #: A stage a signal stopped (nothing of it is kept), and a later stage of that run.
 INTERRUPTED, NOT_RUN = "interrupted", "not run"
 
-__all__ = ["DESIGNS", "INTERRUPTED", "NOT_RUN", "STAGES", "Design", "DesignCertificate", "DesignRobustness", "FigureRecord", "RunResult", "RunVerdict",
+__all__ = ["DESIGNS", "INTERRUPTED", "NOT_RUN", "STAGES", "DesignCertificate", "DesignRobustness", "FigureRecord", "RunResult", "RunVerdict",
            "StageRecord", "TuneStage", "VehicleChoice", "summary_units", "worksheet_slips"]
 
 
@@ -72,38 +71,6 @@ def worksheet_slips(mode: str, inertia_given: bool = False) -> list[dict]:
 def _dict(obj) -> Any:
     """A stage's typed result as JSON data (a stage that failed may have left a partial result, already data)."""
     return obj.to_dict() if hasattr(obj, "to_dict") else obj
-
-
-@dataclass(frozen=True)
-class Design:
-    """One design the run carries to its later stages.
-
-    ``rows`` holds one [Ka, Kv, Ki, Kf] per loop the design closes: a single row for the module loop
-    (decentralized), one row per modal channel (``channels``, :class:`~maglev_opt.vehicle.ModalChannel`).
-    """
-
-    name: str
-    rows: tuple[tuple[float, float, float, float], ...]
-    channels: tuple = ()
-
-    @classmethod
-    def single(cls, name: str, gains) -> Design:
-        return cls(name, (tuple(map(float, gains)),))
-
-    @classmethod
-    def modal(cls, name: str, rows, channels) -> Design:
-        if len(rows) != len(channels):
-            raise ValueError(f"a modal design needs one gain row per channel: {len(rows)} rows, {len(channels)} channels")
-        return cls(name, tuple(tuple(map(float, g)) for g in rows), tuple(channels))
-
-    @property
-    def is_modal(self) -> bool:
-        return bool(self.channels)
-
-    @property
-    def gains(self) -> list:
-        """The form the jobs take: [Ka, Kv, Ki, Kf], or one such list per channel for a modal design."""
-        return [list(g) for g in self.rows] if self.is_modal else list(self.rows[0])
 
 
 @dataclass(frozen=True)
@@ -163,19 +130,20 @@ class FigureRecord:
 class TuneStage:
     """The tune stage: the tuner's result and the nominal evaluation of its gains (per channel for a modal design)."""
 
-    result: Any  # maglev_opt.design.tuning.TuneResult | maglev_opt.jobs.tune.ModalTuneResult
+    result: Any  # maglev_opt.jobs.tune.ControllerTuneResult
     closed_form_mode: bool
     omega_ol: float | None = si("rad/s", None)  # the open loop's natural frequency, for the gains' omega_z line
-    nominal: dict = field(default_factory=dict)  # channel name ("" for the module loop) -> DesignEvaluation
+    nominal: dict = field(default_factory=dict)  # channel name -> DesignEvaluation
 
     @property
     def modal(self) -> bool:
-        return hasattr(self.result, "channels")
+        """Whether the design has several channels, each with its own entry under ``channels``."""
+        return len(self.result.channels) > 1
 
     @property
     def lead_channel(self) -> str:
-        """The channel the top-level gains stand for (the tune contract's ``gains_channel``), "" for the module loop."""
-        return self.result.channels[lead_channel(self.result.channels)].name if self.modal else ""
+        """The channel the top-level gains stand for (the tune contract's ``gains_channel``)."""
+        return self.result.controller.names[self.result.controller.lead]
 
     @property
     def lead_evaluation(self) -> DesignEvaluation | None:
@@ -198,8 +166,8 @@ class TuneStage:
             lead = out["channels"][self.lead_channel]
             out["gains"], out["nominal"] = lead["gains"], lead["nominal"]
         else:
-            out["gains"] = self.result.gains.to_dict(self.omega_ol)
-            out["nominal"] = self._nominal(self.nominal[""])
+            out["gains"] = self.result.results[0].gains.to_dict(self.omega_ol)
+            out["nominal"] = self._nominal(self.nominal[self.lead_channel])
         return out
 
 

@@ -151,6 +151,12 @@ class ControllerTuneResult:
     closed_form_checks: dict | None = None  # channel -> list[Limit]: each channel's closed form by its own check
     built: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)  # channel -> Tuner, when tuned here
 
+    def __getstate__(self) -> dict:
+        # The tuners (their NLPs) stay in the process that built them: a checkpoint or a worker gets the results only.
+        state = {k: v for k, v in self.__dict__.items() if k != "tuners"}
+        state["built"] = {}
+        return state
+
     @property
     def channels(self) -> tuple:
         return self.controller.channels

@@ -11,7 +11,6 @@ import numpy as np
 from ..analysis.responses import simulate, worksheet_scenarios
 from ..analysis.robustness import pade_label
 from ..certify.policy import blockwise_certificate, certify_loop
-from ..design.analytic import closed_form_design
 from ..design.tuning import DELAY_REFINEMENT
 from ..linalg import balance
 from ..model.closed_loop import StateSpace
@@ -20,21 +19,23 @@ from ..problem import Problem
 from ..results import RATE, Limit
 from ..vehicle import (
     DOF_NAMES,
+    GAIN_NAMES,
     MODE_NAMES,
     N_MODULES,
     NONLINEAR_UNITS,
     NONLINEAR_VEHICLE_UNITS,
     RIDE_UNITS,
     BodyInertia,
+    Controller,
     ForceFreeSplit,
     NonlinearVehicleModel,
     bare_controller,
     body_inertia,
     coupled_vehicle,
+    decompose_modes,
     force_free_split,
     force_free_wander,
     marginal_modes,
-    decompose_modes,
     nonlinear_vehicle_scenarios,
     passing_step,
     quotient,
@@ -86,8 +87,7 @@ class VehicleStudy:
 
     problem: Problem
     model: LoopModel
-    gains: list
-    design: str
+    controller: Controller  # the channels and their gains; ``controller.design`` names where the gains came from
     vehicle: StateSpace
     form: str  # "worksheet (eq. 29-32)" or "coupled rigid body"
     coefficients: np.ndarray | None
@@ -102,12 +102,15 @@ class VehicleStudy:
     inertia: BodyInertia | None = None
     limits: tuple[Limit, ...] = ()  # the problem's gap and coil limits at every module in every vehicle scenario
     modes: dict = field(default_factory=dict)  # the exact modal loops of the coupled vehicle (physics mode)
-    channels: tuple = ()  # the modal controller's channels (ModalChannel), gains one row each; () decentralized
     nonlinear_vehicle: dict = field(default_factory=dict)  # the 12 modules on the nonlinear magnets (physics mode)
 
     @property
     def structure(self) -> str:
-        return "modal" if self.channels else "decentralized"
+        return self.controller.structure
+
+    @property
+    def design(self) -> str:
+        return self.controller.design
 
     @property
     def failures(self) -> list[str]:
@@ -143,8 +146,7 @@ class VehicleStudy:
             "problem": self.problem.name, "source": self.problem.source, "mode": self.problem.mode,
             "form": self.form, "design": self.design, "units": units,
             "structure": self.structure,
-            "gains": ({c.name: dict(zip(("Ka", "Kv", "Ki", "Kf"), g)) for c, g in zip(self.channels, self.gains)} if self.channels
-                      else dict(zip(("Ka", "Kv", "Ki", "Kf"), self.gains))),
+            "gains": self.controller.gains_dict(),
             "states": len(self.vehicle.state_names),
             "poles": [{"re": float(p.real), "im": float(p.imag)} for p in poles],
             "stability": self.stability,
@@ -253,10 +255,9 @@ def _worksheet_certificate(vehicle: StateSpace, n_module: int) -> dict:
                       "the worksheet's body is marginal whatever the modules do"}
 
 
-def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", monte_carlo: bool = True,
-                  nonlinear_scenarios: tuple[str, ...] = ("gust", "descent", "step", "combined"),
-                  channels: tuple | None = None) -> VehicleStudy:
-    """Evaluate a design (default: the closed form for the problem's spec) on the 12-module vehicle.
+def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool = True,
+                  nonlinear_scenarios: tuple[str, ...] = ("gust", "descent", "step", "combined")) -> VehicleStudy:
+    """Evaluate a design (a controller with gains, :func:`~maglev_opt.jobs.designs.resolve_design`) on the 12-module vehicle.
 
     An unstable vehicle loop is a result, not an error: it is reported with its offending
     eigenvalue and no responses or ride figures (they would be meaningless).
@@ -265,13 +266,10 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
     ----------
     problem
         A validated problem; missing [vehicle] and [ride] sections take their defaults.
-    gains
-        [Ka, Kv, Ki, Kf] (SI); ``None`` for the closed form.
-    design
-        Label of where the gains came from (``analytic`` or ``tuned``).
-    channels
-        The modal controller's channels (:func:`~maglev_opt.vehicle.modal_channels`), with ``gains`` one
-        [Ka, Kv, Ki, Kf] per channel; ``None``: the decentralized controller, one loop per module.
+    controller
+        The channels and their gains [Ka, Kv, Ki, Kf] (SI), one per channel. Whether some loop also drives the
+        module combinations whose forces cancel on the body (the decentralized controller: their integrators are
+        the car's marginal modes, certified on the quotient) follows from its rows.
     monte_carlo
         Cross-check the module's ride quality by Monte Carlo.
     nonlinear_scenarios
@@ -280,10 +278,7 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
     """
     model = loop_model(problem)
     p = model.plant
-    if gains is None:
-        gains = closed_form_design(p.mass, p.stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth).gains.vector
-    modal = channels is not None
-    gains = [[float(g) for g in row] for row in gains] if modal else [float(g) for g in gains]
+    gains, W, names = controller.loop_gains, controller.measurement, controller.loop_names
     veh = problem.section("vehicle")
     layout = worksheet_layout(veh.front_arm, veh.middle_arm, veh.inner_arm)
     mass = veh.mass or p.mass
@@ -293,7 +288,9 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
     modes: dict = {}
     if problem.mode == "worksheet":
         body = [mass, inertia_of.pitch, inertia_of.yaw, veh.cant_angle, veh.worksheet_pitch_cant_angle, veh.worksheet_rail_stiffness]
-        vehicle, coefficients, cross = worksheet_vehicle(model.structure, gains, p.parameters, list(model.loop_parameters), body, layout)
+        # Eq. 29-32: 12 identical module loops (worksheet mode builds only the module channel).
+        vehicle, coefficients, cross = worksheet_vehicle(model.structure, list(controller.gains[0]), p.parameters,
+                                                         list(model.loop_parameters), body, layout)
         form, factor, motion_names = "worksheet (eq. 29-32)", 1.0, ("y", "z", "theta", "psi")
         n_module = model.structure.n_states
         velocity_rows = [vehicle.state_names.index(n) for n in ("dz", "dy", "dtheta", "dpsi")]
@@ -309,24 +306,23 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
     else:
         body = vehicle_body(problem, p)
         geo, mass_matrix = body.geometry, body.mass_matrix
-        W = None if not modal else np.array([c.row for c in channels])
-        names = None if not modal else tuple(c.name for c in channels)
         vehicle = coupled_vehicle(model.structure, gains, list(model.loop_parameters), body.magnet, mass_matrix,
                                   geo.axis_rows, body.passive_stiffness, body.passive_damping, body.load_rows, DOF_NAMES, ("Fz", "Fy"),
                                   channels=W, channel_names=names, passive_rail=body.passive_rail)
         dec = decompose_modes(body, p.mass, p.stiffness)
-        modes = _modal_loops(dec, model, gains, channels)
+        drives_force_free = controller.drives_force_free(geo.axis_rows)
+        modes = _mode_loops(dec, model, controller, drives_force_free)
         form, factor, motion_names = "coupled rigid body", math.cos(veh.cant_angle), ("z", "y", "phi", "theta", "psi")
         n_dof = len(DOF_NAMES)
         velocity_rows = [vehicle.state_names.index(f"d{n}") for n in DOF_NAMES]
         inertia, shape_names = np.diag(mass_matrix), DOF_NAMES
         shape = lambda w: _dominant_motion(vehicle.A, w, velocity_rows, inertia, shape_names)  # noqa: E731
-        if modal:
+        if not drives_force_free:
             # No controller on the force-free combinations, so no integrator there: the full loop, no quotient.
             split, simulated = None, vehicle
             stability = _stability(vehicle.A, f"the full {vehicle.A.shape[0]}-state coupled loop (no force-free integrators)", shape)
             stability["marginal_modes"] = {"count": 0, "eigenvalue": None, "seen_in": None,
-                                           "reason": f"the modal controller drives only the {W.shape[0]} actuated combinations; the "
+                                           "reason": f"the {controller.structure} controller drives only the {W.shape[0]} actuated combinations; the "
                                                      f"{int(dec.force_free.shape[1])} force-free ones carry no integrator"}
             certificate = _full_certificate(vehicle) if stability["stable"] else {
                 "certified": False, "status": "not_certified", "decay_rate": None, "reason": stability["reason"]}
@@ -377,11 +373,13 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
         limits = _module_limits(problem, {**responses, "step_passing": passing}, motions)
         limits = _exact_delay_limits(problem, model, gains, W, names, geo, factor, split is not None, limits, motions)
     nonlinear = {}
-    if p.has_nonlinear_model and not modal:  # the module check runs one module's loop: the decentralized controller's
+    # The module check runs one module's own loop on the nonlinear magnet: a channel whose rows are single modules.
+    module_gains = next((list(g) for c, g in zip(controller.channels, controller.gains) if c.per_module), None)
+    if p.has_nonlinear_model and module_gains is not None:
         module_scenarios = worksheet_scenarios(problem)
         for name in nonlinear_scenarios:
             try:
-                r = simulate_nonlinear_module(model.structure, gains, p, list(model.loop_parameters), module_scenarios[name],
+                r = simulate_nonlinear_module(model.structure, module_gains, p, list(model.loop_parameters), module_scenarios[name],
                                               problem.limits.coil_ampere_turns)
             except RuntimeError as exc:  # the solver gave up: a failed scenario, recorded, and the study goes on
                 nonlinear[name] = {"passed": False, "failure": str(exc), "crashed": False, "saturated": None,
@@ -393,7 +391,7 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
     if problem.mode != "worksheet" and stability["stable"] and p.has_nonlinear_model and nonlinear_scenarios:
         nonlinear_vehicle = _nonlinear_vehicle(problem, model, body, gains, W, vehicle)
     ride = {}
-    module_loop = None if modal else model.closed_loop(gains)  # a modal design closes one loop per channel, not this one
+    module_loop = None if module_gains is None else model.closed_loop(module_gains)  # a modal design closes no module's own loop
     if module_loop is not None and module_loop.spectral_abscissa < 0:
         outputs = {"rms_gap_error": "gap_error", "rms_coil_current": "coil_ampere_turns"}
         module_ride = ride_model(module_loop, {"g": 1.0}, outputs, "acceleration", ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
@@ -404,23 +402,28 @@ def vehicle_study(problem: Problem, *, gains=None, design: str = "analytic", mon
                             {"rms_gap_error": "gap_error_1", "rms_coil_current": "coil_1"}, "ddz",
                             ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
         ride["vehicle_heave_in_unison"] = ride_quality(v_ride, ride_spec, monte_carlo=False).to_dict()
-    return VehicleStudy(problem, model, gains, design, vehicle, form, coefficients, cross, responses, stability, motions, lift,
-                        certificate, nonlinear, ride, inertia_of, tuple(limits), modes, tuple(channels or ()), nonlinear_vehicle)
+    return VehicleStudy(problem, model, controller, vehicle, form, coefficients, cross, responses, stability, motions, lift,
+                        certificate, nonlinear, ride, inertia_of, tuple(limits), modes, nonlinear_vehicle)
 
 
-def _modal_loops(dec, model: LoopModel, gains, channels=None) -> dict:
-    """Each exact modal loop's poles for these gains (a modal controller: each block's channel gains), with its factors."""
+def _mode_loops(dec, model: LoopModel, controller: Controller, drives_force_free: bool) -> dict:
+    """Each exact modal loop's poles for the controller, with its factors.
+
+    A block's loop carries the gains of the channels acting on its actuated combinations: the one module channel on
+    every block (decentralized), or the block's own mode channels, in channel order. Force-free combinations carry a
+    bare controller copy each when some loop drives them (their integrators), none otherwise.
+    """
     by_name = {m.name: m for m in dec.modes}
     loop = list(model.loop_parameters)
     out = []
     for block in dec.blocks:
-        block_gains = gains
-        if channels is not None:
-            # The block's modal modules are its channels (one per actuated coordinate on this geometry).
-            mine = [g for c, g in zip(channels, gains) if c.name in block.name.split(" and ")]
-            if len(mine) != block.axis_rows.shape[0]:
-                raise ValueError(f"block {block.name}: {len(mine)} channels for {block.axis_rows.shape[0]} actuated combinations")
-            block_gains = mine
+        acting = [list(g) for c, g in zip(controller.channels, controller.gains) if np.abs(c.rows @ block.basis).max() > 1e-9]
+        if len(acting) == 1:
+            block_gains = acting[0]  # one set of gains on every actuated combination of the block
+        elif len(acting) == block.axis_rows.shape[0]:
+            block_gains = acting  # one channel per actuated combination
+        else:
+            raise ValueError(f"block {block.name}: {len(acting)} channels for {block.axis_rows.shape[0]} actuated combinations")
         poles = dec.block_loop(model.structure, block_gains, loop, block).poles
         worst = poles[np.argmax(poles.real)]
         main = by_name.get(block.name.split(" and ")[0])
@@ -429,15 +432,16 @@ def _modal_loops(dec, model: LoopModel, gains, channels=None) -> dict:
                     "spectral_abscissa": float(worst.real), "frequency_hz": abs(float(worst.imag)) / (2 * math.pi),
                     "poles": [{"re": float(z.real), "im": float(z.imag)} for z in sorted(poles, key=lambda z: (z.real, z.imag))]})
     factors = [m.to_dict() for m in dec.modes]
-    if channels is not None:
+    channels = [dict(c.to_dict(), gains=dict(zip(GAIN_NAMES, g))) for c, g in zip(controller.channels, controller.gains)]
+    if not drives_force_free:
         return {"modes": out, "force_free": {"copies": 0, "poles": [],
-                                             "reason": "the modal controller puts no controller on the force-free combinations"},
-                "factors": factors, "channels": [dict(c.to_dict(), gains=dict(zip(("Ka", "Kv", "Ki", "Kf"), g)))
-                                                 for c, g in zip(channels, gains)]}
-    bare = bare_controller(model.structure, gains, loop)
+                                             "reason": f"the {controller.structure} controller puts no controller on the force-free combinations"},
+                "factors": factors, "channels": channels}
+    acting = [list(g) for c, g in zip(controller.channels, controller.gains) if np.abs(c.rows @ dec.force_free).max() > 1e-9]
+    bare = bare_controller(model.structure, acting[0], loop)
     return {"modes": out, "force_free": {"copies": int(dec.force_free.shape[1]),
                                          "poles": [{"re": float(z.real), "im": float(z.imag)} for z in bare]},
-            "factors": factors}
+            "factors": factors, "channels": channels}
 
 
 def _nonlinear_vehicle(problem: Problem, model: LoopModel, body, gains, channels, linear: StateSpace) -> dict:

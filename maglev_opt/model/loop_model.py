@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from ..problem import Problem
+from ..schema.controller import ignored_structure_note
 from .closed_loop import LoopStructure, StateSpace, evaluate, evaluate_loop_gain
 from .magnet import OperatingPoint, operating_point
 
@@ -77,9 +78,9 @@ def loop_model(problem: Problem) -> LoopModel:
         notes = tuple(WORKSHEET_SLIPS.values())
         if loop.coil_time_constant or loop.sensor_bandwidth or loop.delay:
             notes += ("worksheet mode: the [loop] dynamics in the problem file are ignored (the worksheet's loop is ideal)",)
-        if problem.section("controller").structure == "modal":
-            notes += ("worksheet mode: controller.structure = \"modal\" is ignored (eq. 29-32 drive the body from 12 identical "
-                      "module loops and the body never acts back: there are no coupled modes to control)",)
+        ignored = ignored_structure_note(problem)
+        if ignored:
+            notes += (ignored,)
         return LoopModel(LoopStructure.worksheet(), plant, (0.0, 0.0, 0.0), (), notes)
     structure = LoopStructure.physics(loop.coil_time_constant, loop.sensor_bandwidth, loop.delay, loop.pade_order)
     notes = (WORKSHEET_SLIPS[5],)

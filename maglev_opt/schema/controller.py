@@ -42,3 +42,12 @@ def controller_structure(problem) -> str:
     loop model's notes say that the key was ignored (as they do for the [loop] dynamics).
     """
     return "decentralized" if problem.mode == "worksheet" else problem.section("controller").structure
+
+
+def ignored_structure_note(problem) -> str | None:
+    """A note when the problem asks for a structure its mode does not build (a modal controller in worksheet mode)."""
+    asked = problem.section("controller").structure
+    if asked != controller_structure(problem):
+        return (f"worksheet mode: controller.structure = \"{asked}\" is ignored (eq. 29-32 drive the body from 12 identical "
+                "module loops and the body never acts back: there are no coupled modes to control)")
+    return None

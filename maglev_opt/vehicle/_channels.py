@@ -47,6 +47,19 @@ class Channel:
     vehicle_modes: tuple[TuningMode, ...] = ()  # modes a shared design must also hold (the module channel, physics mode)
 
     @property
+    def per_module(self) -> bool:
+        """Whether each row is one module's own gap (the channel closes every module's own loop)."""
+        return bool(np.all(np.isclose(np.abs(self.rows).max(axis=1), 1.0)) and np.all(np.count_nonzero(self.rows, axis=1) == 1))
+
+    def row_names(self) -> tuple[str, ...]:
+        """A name per row: the channel's own for one row; the module's number (1-based) for a per-module channel."""
+        if self.rows.shape[0] == 1:
+            return (self.name,)
+        if self.per_module:
+            return tuple(str(int(np.flatnonzero(r)[0]) + 1) for r in self.rows)
+        return tuple(f"{self.name}_{i + 1}" for i in range(self.rows.shape[0]))
+
+    @property
     def tuner_options(self) -> dict:
         """Keywords of :class:`~maglev_opt.design.tuning.Tuner` that pose this channel's NLP."""
         return {"channel": self.mode, "vehicle_modes": self.vehicle_modes}
@@ -104,8 +117,8 @@ class Controller:
 
     @property
     def loop_names(self) -> tuple[str, ...]:
-        """A name per row of :attr:`measurement`: the channel's, numbered when it has several rows."""
-        return tuple(c.name if c.rows.shape[0] == 1 else f"{c.name}_{i + 1}" for c in self.channels for i in range(c.rows.shape[0]))
+        """A name per row of :attr:`measurement` (:meth:`Channel.row_names`): the controller states' suffixes."""
+        return tuple(n for c in self.channels for n in c.row_names())
 
     def drives_force_free(self, axis_rows: np.ndarray) -> bool:
         """Whether some loop acts on module combinations whose forces cancel on the body (J^T w = 0): they then carry
@@ -140,17 +153,25 @@ def lead_channel(channels) -> int:
     return next((i for i, ch in enumerate(channels) if ch.name == "heave"), 0)
 
 
-def channel_set(problem) -> Controller:
+def channel_set(problem, *, structure: str | None = None) -> Controller:
     """The problem's controller, without gains: the one place that reads ``controller.structure``.
 
     Worksheet mode is always decentralized (eq. 29-32 drive the body from 12 identical module loops and the body
     never acts back: there are no coupled modes to control; :func:`~maglev_opt.schema.controller.controller_structure`).
+
+    Parameters
+    ----------
+    problem
+        A validated problem.
+    structure
+        ``"decentralized"`` or ``"modal"`` to build that structure instead of the problem's (``run`` shows the
+        module loop's closed form on every module beside a modal design).
     """
     from ..model.loop_model import loop_model
     from ..schema.controller import controller_structure
 
     plant = loop_model(problem).plant
-    if controller_structure(problem) == "modal":
+    if (structure or controller_structure(problem)) == "modal":
         return Controller("modal", _rigid_body_channels(problem, plant))
     return Controller("decentralized", (Channel("module", np.eye(N_MODULES), plant, None, tuning_modes(problem)),))
 

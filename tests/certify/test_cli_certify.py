@@ -17,6 +17,8 @@ from maglev_opt.problem import load_problem
 ROOT = Path(__file__).resolve().parents[2]
 WORKSHEET = str(ROOT / "problems" / "worksheet.toml")
 CLOSED_FORM = str(ROOT / "problems" / "closed_form.toml")
+#: The worksheet's module loop alone: the decentralized controller, one channel (the file's own is modal, four channels).
+DECENTRALIZED = ("--set", 'controller.structure="decentralized"')
 
 
 def _run(*argv):
@@ -29,7 +31,7 @@ def _run(*argv):
 @pytest.fixture(scope="module")
 def worksheet_json(tmp_path_factory):
     out_dir = tmp_path_factory.mktemp("certify")
-    code, out, err = _run(WORKSHEET, "--json", "--out", str(out_dir))
+    code, out, err = _run(WORKSHEET, *DECENTRALIZED, "--json", "--out", str(out_dir))
     return code, json.loads(out), err, out_dir
 
 
@@ -118,7 +120,7 @@ def _gains_file(tmp_path, **change):
 @pytest.mark.parametrize("change", [{"Kf": -8081283.921869115}, {"Ki": 5.0e4}])
 def test_unstable_gains_exit_1_and_name_the_eigenvalue(tmp_path, change):
     path = _gains_file(tmp_path, **change)
-    code, out, err = _run(WORKSHEET, "--design", str(path), "--json", "--out", str(tmp_path / "o"))
+    code, out, err = _run(WORKSHEET, *DECENTRALIZED, "--design", str(path), "--json", "--out", str(tmp_path / "o"))
     assert code == 1
     d = json.loads(out)
     assert d["certified"] is False and d["status"] == "not_certified" and "nominal" in d["failed"]
@@ -132,7 +134,7 @@ def test_unstable_gains_exit_1_and_name_the_eigenvalue(tmp_path, change):
     assert d["decay_rate"] is None and d["hinf"]["gust_to_gap"]["bound"] is None
     assert f"{z.real:.6g}" in err and "offending eigenvalue" in err
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["offending_eigenvalue"] == d["offending_eigenvalue"]
-    code, text, _ = _run(WORKSHEET, "--design", str(path))
+    code, text, _ = _run(WORKSHEET, *DECENTRALIZED, "--design", str(path))
     assert code == 1 and "NOT CERTIFIED" in text and f"offending eigenvalue (nominal): {z.real:.6g}" in text
 
 
@@ -146,8 +148,8 @@ def test_bad_input_exit_2_one_line(tmp_path):
     cases = [
         ((WORKSHEET, "--design", str(tmp_path / "missing.json")), ["missing.json", "no such file", "fix:"]),
         ((WORKSHEET, "--design", "optimal"), ["--design optimal", "fix: use --design analytic"]),
-        ((WORKSHEET, "--design", str(no_gains)), ["no_gains.json", "gains", "fix:"]),
-        ((WORKSHEET, "--design", str(bad_key)), ["bad_key.json", "gains.Kf", "fix:"]),
+        ((WORKSHEET, *DECENTRALIZED, "--design", str(no_gains)), ["no_gains.json", "gains", "fix:"]),
+        ((WORKSHEET, *DECENTRALIZED, "--design", str(bad_key)), ["bad_key.json", "gains.Kf", "fix:"]),
         ((WORKSHEET, "--design", str(not_json)), ["not.json", "not valid JSON", "fix:"]),
         ((str(tmp_path / "nothere.toml"),), ["nothere.toml", "no such problem file", "fix:"]),
         ((WORKSHEET, "--set", "uncertainty.mass_min=-1"), ["uncertainty.mass_min", "fix:"]),
@@ -172,7 +174,15 @@ def test_tuned_design_failure_exit_1(monkeypatch, structure):
     monkeypatch.setattr(tuning.Tuner, "__init__", lambda self, problem, **k: None)
     monkeypatch.setattr(tuning.Tuner, "solve", failed)
     code, out, err = _run(WORKSHEET, "--design", "tuned", "--set", f"controller.structure={structure}")
-    assert code == 1 and "tuning did not give a verified design (no_feasible_design_found)" in err
+    assert code == 1 and "the tuned design is no_feasible_design_found" in err
+
+
+def test_a_modal_file_needs_every_channel(tmp_path):
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps({"gains": {"Ka": 1e-4, "Kv": 0.02, "Ki": 28.0, "Kf": 8e6}}))
+    code, out, err = _run(WORKSHEET, "--design", str(one))
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert "one.json: channels.heave.gains: missing" in err and "heave, sway, pitch, yaw" in err
 
 
 def test_tuned_closed_form_design_certified():

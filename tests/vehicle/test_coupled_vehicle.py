@@ -7,11 +7,10 @@ import pytest
 
 from maglev_opt.analysis.responses import Scenario, simulate
 from maglev_opt.design.analytic import closed_form_design
-from maglev_opt.jobs.vehicle import vehicle_study
 from maglev_opt.model.closed_loop import LoopStructure, evaluate
 from maglev_opt.problem import load_problem
 from maglev_opt.vehicle import canted_geometry, coupled_vehicle, worksheet_layout
-from problems import KIC, KZ, MASS, ROOT
+from problems import KIC, KZ, MASS, ROOT, module_study
 
 VEHICLE = ROOT / "problems" / "vehicle.toml"
 GAINS = closed_form_design(MASS, KZ, KIC, 2**-0.5, 20 * math.pi).gains.vector
@@ -42,7 +41,7 @@ def test_roll_leaves_every_gap_unchanged():
 @pytest.fixture(scope="module")
 def study():
     # 10 s: the lightly damped passive roll (decay ~0.9 1/s) rings on after sway and yaw are back.
-    return vehicle_study(load_problem(VEHICLE, ['vehicle.horizon="10 s"']), monte_carlo=False, nonlinear_scenarios=())
+    return module_study(load_problem(VEHICLE, ['vehicle.horizon="10 s"']), monte_carlo=False, nonlinear_scenarios=())
 
 
 def test_lateral_gust_recovers_in_sway_and_yaw(study):
@@ -113,12 +112,12 @@ def test_no_warning_from_the_marginal_modes():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        vehicle_study(load_problem(VEHICLE), monte_carlo=False, nonlinear_scenarios=())
+        module_study(load_problem(VEHICLE), monte_carlo=False, nonlinear_scenarios=())
 
 
 def test_ideal_stability_is_not_a_given():
     """Without the roll damper the sway-roll coupling of this geometry is unstable: the certificate says so."""
     problem = load_problem(VEHICLE, ["vehicle.roll_damping=0.0"])
-    s = vehicle_study(problem, monte_carlo=False, nonlinear_scenarios=())
+    s = module_study(problem, monte_carlo=False, nonlinear_scenarios=())
     assert s.certificate["certified"] is False
     assert s.vehicle.spectral_abscissa > 0

@@ -13,18 +13,18 @@ from maglev_opt.design.analytic import closed_form_design
 from maglev_opt.jobs.vehicle import ROLL_DAMPING_RANGE, vehicle_study
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.report.html import render
-from maglev_opt.vehicle import modal_channels, modal_decomposition, vehicle_body
+from maglev_opt.vehicle import channel_set, decompose_modes, vehicle_body
 from problems import ROOT, worksheet
 
 
 @pytest.fixture(scope="module")
 def modal():
     problem = worksheet("controller.structure=modal")
-    channels = modal_channels(problem)
+    channels = channel_set(problem).channels
     spec = problem.spec
     gains = [closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, spec.bandwidth).gains.vector
              for c in channels]
-    study = vehicle_study(problem, gains=gains, design="analytic_modal", channels=channels, monte_carlo=False)
+    study = vehicle_study(problem, channel_set(problem).with_gains(gains, "analytic_modal"), monte_carlo=False)
     return problem, channels, gains, study
 
 
@@ -35,7 +35,7 @@ def test_the_slowest_pair_is_roll_which_the_controller_does_not_act_on(modal):
     assert origin["controller_acts_on_it"] is False
     # Roll moves no magnet along its axis (the axes meet at the centre of mass): no channel sees it.
     J = vehicle_body(problem, loop_model(problem).plant).geometry.axis_rows
-    assert np.abs(np.array([c.row for c in channels]) @ J[:, 2]).max() < 1e-12 * np.abs(J).max()
+    assert np.abs(np.vstack([c.rows for c in channels]) @ J[:, 2]).max() < 1e-12 * np.abs(J).max()
     assert origin["eigenvalue"]["re"] == pytest.approx(study.certificate["spectral_abscissa"], rel=1e-12)
 
 
@@ -48,7 +48,7 @@ def test_the_decay_rate_follows_the_roll_damping_as_the_sway_roll_block_has_it(m
     sway = next(i for i, c in enumerate(channels) if c.name == "sway")
     for p in points:
         body = vehicle_body(problem, model.plant, roll_damping=p["roll_damping"])
-        dec = modal_decomposition(body, model.plant.mass, model.plant.stiffness)
+        dec = decompose_modes(body, model.plant.mass, model.plant.stiffness)
         block = next(b for b in dec.blocks if b.name == "sway and roll")
         poles = dec.block_loop(model.structure, [gains[sway]], list(model.loop_parameters), block).poles
         assert p["decay_rate"] == pytest.approx(-poles.real.max(), rel=1e-9)

@@ -13,14 +13,14 @@ from maglev_opt.analysis.robustness import EXACT_DELAY, design_margins, margins,
 from maglev_opt.design.analytic import closed_form_design
 from maglev_opt.jobs.vehicle import vehicle_study
 from maglev_opt.model.loop_model import loop_model
-from maglev_opt.vehicle import DOF_NAMES, coupled_vehicle, modal_channels, passing_step, vehicle_body
+from maglev_opt.vehicle import DOF_NAMES, channel_set, coupled_vehicle, passing_step, vehicle_body
 from problems import worksheet
 
 
 @pytest.fixture(scope="module")
 def modal():
     problem = worksheet("controller.structure=modal")
-    channels = modal_channels(problem)
+    channels = channel_set(problem).channels
     spec = problem.spec
     gains = [closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, spec.bandwidth).gains.vector
              for c in channels]
@@ -46,7 +46,7 @@ def test_every_vehicle_limit_names_its_delay_model_and_the_passing_step_is_exact
     problem, channels, gains = modal
     model = loop_model(problem)
     pade = pade_label(model)
-    study = vehicle_study(problem, gains=gains, design="analytic_modal", channels=channels, monte_carlo=False,
+    study = vehicle_study(problem, channel_set(problem).with_gains(gains, "analytic_modal"), monte_carlo=False,
                           nonlinear_scenarios=())
     out = study.to_dict()
     assert out["delay_models"]["motions"] == pade and "Pade" in out["delay_models"]["certificate"]
@@ -57,7 +57,7 @@ def test_every_vehicle_limit_names_its_delay_model_and_the_passing_step_is_exact
     # The Pade-2 figure, rebuilt from the public API: the exact delay draws slightly more coil (measured +0.13 % for
     # the tuned modal car, 5.134 -> 5.140 kA-turn).
     body = vehicle_body(problem, model.plant)
-    W = np.array([c.row for c in channels])
+    W = np.vstack([c.rows for c in channels])
     car = coupled_vehicle(model.structure, gains, list(model.loop_parameters), body.magnet, body.mass_matrix, body.geometry.axis_rows,
                           body.passive_stiffness, body.passive_damping, body.load_rows, DOF_NAMES, ("Fz", "Fy"), channels=W,
                           passive_rail=body.passive_rail)

@@ -14,7 +14,7 @@ from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.design.analytic import closed_form_design
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.vehicle import (
-    modal_channels,
+    channel_set,
     nonlinear_vehicle_scenarios,
     simulate_nonlinear_module,
     simulate_nonlinear_vehicle,
@@ -27,11 +27,11 @@ from problems import worksheet
 def car():
     problem = worksheet("controller.structure=modal")
     model = loop_model(problem)
-    channels = modal_channels(problem)
+    channels = channel_set(problem).channels
     spec = problem.spec
     gains = [closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, spec.bandwidth).gains.vector
              for c in channels]
-    return problem, model, gains, vehicle_body(problem, model.plant), np.array([c.row for c in channels])
+    return problem, model, gains, vehicle_body(problem, model.plant), np.vstack([c.rows for c in channels])
 
 
 def _runs(car):

@@ -14,7 +14,7 @@ from maglev_opt.design.analytic import closed_form_design
 from maglev_opt.jobs.vehicle import vehicle_study
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.problem import load_problem
-from maglev_opt.vehicle import DOF_NAMES, coupled_vehicle, modal_channels, modal_decomposition, vehicle_body
+from maglev_opt.vehicle import DOF_NAMES, channel_set, coupled_vehicle, decompose_modes, vehicle_body
 
 ROOT = Path(__file__).resolve().parents[2]
 WORKSHEET = ROOT / "problems" / "worksheet.toml"
@@ -27,7 +27,7 @@ def problem():
 
 @pytest.fixture(scope="module")
 def channels(problem):
-    return modal_channels(problem)
+    return channel_set(problem).channels
 
 
 def _closed_forms(problem, channels):
@@ -39,12 +39,12 @@ def _closed_forms(problem, channels):
 def test_channels_are_an_orthonormal_basis_of_the_actuated_combinations(problem, channels):
     model = loop_model(problem)
     J = vehicle_body(problem, model.plant).geometry.axis_rows
-    W = np.array([c.row for c in channels])
+    W = np.vstack([c.rows for c in channels])
     assert [c.name for c in channels] == ["heave", "sway", "pitch", "yaw"]
     np.testing.assert_allclose(W @ W.T, np.eye(4), atol=1e-14)
     # The channels span range(J): projecting J onto them changes nothing, and every force-free combination is orthogonal.
     np.testing.assert_allclose(W.T @ (W @ J), J, atol=1e-12 * np.abs(J).max())
-    force_free = modal_decomposition(vehicle_body(problem, model.plant), model.plant.mass, model.plant.stiffness).force_free
+    force_free = decompose_modes(vehicle_body(problem, model.plant), model.plant.mass, model.plant.stiffness).force_free
     assert force_free.shape[1] == 8
     assert np.abs(W @ force_free).max() < 1e-13
 
@@ -62,11 +62,11 @@ def test_modal_loop_is_the_union_of_its_block_loops_and_has_no_marginal_mode(pro
     model = loop_model(problem)
     body = vehicle_body(problem, model.plant)
     gains = _closed_forms(problem, channels)
-    W = np.array([c.row for c in channels])
+    W = np.vstack([c.rows for c in channels])
     full = coupled_vehicle(model.structure, gains, list(model.loop_parameters), body.magnet, body.mass_matrix, body.geometry.axis_rows,
                            body.passive_stiffness, body.passive_damping, body.load_rows, DOF_NAMES, ("Fz", "Fy"), channels=W, passive_rail=body.passive_rail,
                            channel_names=tuple(c.name for c in channels))
-    dec = modal_decomposition(body, model.plant.mass, model.plant.stiffness)
+    dec = decompose_modes(body, model.plant.mass, model.plant.stiffness)
     by_name = dict(zip((c.name for c in channels), gains))
     parts = [dec.block_loop(model.structure, [by_name[b.name.split(" and ")[0]]], list(model.loop_parameters), b).poles for b in dec.blocks]
     union = np.concatenate(parts)
@@ -84,7 +84,7 @@ def test_modal_loop_is_the_union_of_its_block_loops_and_has_no_marginal_mode(pro
 
 def test_vehicle_study_of_the_modal_closed_form(problem, channels):
     """The closed form per channel: stable and certified as a full loop, but the passing step overdraws a coil."""
-    study = vehicle_study(problem, gains=_closed_forms(problem, channels), design="analytic_modal", channels=channels, monte_carlo=False)
+    study = vehicle_study(problem, channel_set(problem).with_gains(_closed_forms(problem, channels), "analytic_modal"), monte_carlo=False)
     out = study.to_dict()
     assert out["structure"] == "modal" and set(out["gains"]) == {"heave", "sway", "pitch", "yaw"}
     assert study.stability["stable"] and study.stability["marginal_modes"]["count"] == 0
@@ -110,14 +110,14 @@ def test_worksheet_mode_keeps_the_worksheets_loops_and_says_so():
 @pytest.mark.slow
 def test_modal_tuning_is_verified_and_passes_on_the_vehicle(problem, channels):
     """Every channel optimal, every limit strictly within its bound, and the full coupled loop passes every vehicle limit."""
-    from maglev_opt.jobs.tune import modal_tune
+    from maglev_opt.jobs.tune import tune_controller
 
-    result = modal_tune(problem)
+    result = tune_controller(problem)
     assert result.ok and result.status == "optimal"
     for c in result.constraints:
         assert (c.value <= c.bound) if c.sense == "upper" else (c.value >= c.bound), c.name
     assert not any("gain_range" in c.name and c.active for c in result.constraints)
-    study = vehicle_study(problem, gains=result.gains, design="tuned", channels=result.channels, monte_carlo=False)
+    study = vehicle_study(problem, result.design, monte_carlo=False)
     assert study.failures == []
     assert study.certificate["certified"]
     assert {c.name.split(", ")[1] for c in study.limits} >= {"gust", "descent", "step_passing"}

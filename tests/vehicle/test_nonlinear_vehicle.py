@@ -15,9 +15,9 @@ from maglev_opt.vehicle import (
     DOF_NAMES,
     NonlinearVehicleModel,
     coupled_vehicle,
+    decompose_modes,
     linear_agreement,
     linear_response,
-    modal_decomposition,
     nonlinear_vehicle_scenarios,
     passing_step,
     scaled_scenario,
@@ -41,7 +41,7 @@ def setup():
     def closed_form(mass, stiffness):
         return closed_form_design(mass, stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth).gains.vector
 
-    dec = modal_decomposition(body, p.mass, p.stiffness)
+    dec = decompose_modes(body, p.mass, p.stiffness)
     # One orthonormal row per actuated rigid-body mode (heave, sway, pitch, yaw), gains at each mode's factors.
     modal_rows = np.vstack([b.basis.T for b in dec.blocks])
     modal_gains = np.array([closed_form(p.mass * m.mass_factor, p.stiffness * m.stiffness_factor) for m in dec.modes])

@@ -17,8 +17,8 @@ from maglev_opt.design.analytic import closed_form_design
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.vehicle import (
     DOF_NAMES,
+    channel_set,
     coupled_vehicle,
-    modal_channels,
     nonlinear_vehicle_scenarios,
     simulate_nonlinear_vehicle,
     vehicle_body,
@@ -30,12 +30,12 @@ from problems import worksheet
 def _modal_car(*overrides):
     problem = worksheet("controller.structure=modal", *overrides)
     model = loop_model(problem)
-    channels = modal_channels(problem)
+    channels = channel_set(problem).channels
     spec = problem.spec
     gains = [closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, spec.bandwidth).gains.vector
              for c in channels]
     body = vehicle_body(problem, model.plant)
-    W = np.array([c.row for c in channels])
+    W = np.vstack([c.rows for c in channels])
     car = coupled_vehicle(model.structure, gains, list(model.loop_parameters), body.magnet, body.mass_matrix, body.geometry.axis_rows,
                           body.passive_stiffness, body.passive_damping, body.load_rows, DOF_NAMES, ("Fz", "Fy"), channels=W,
                           channel_names=tuple(c.name for c in channels), passive_rail=body.passive_rail)

@@ -18,7 +18,7 @@ from maglev_opt.vehicle import (
     body_inertia,
     canted_geometry,
     coupled_vehicle,
-    modal_decomposition,
+    decompose_modes,
     vehicle_body,
 )
 from problems import FT, SLUG, worksheet, worksheet_faithful
@@ -90,7 +90,7 @@ def _full(model, body, gains):
 
 def _assert_exact(model, body, gains):
     """Eigenvalues of the full coupled loop = union of the modal loops' (1e-9 relative), and T' A T block diagonal."""
-    dec = modal_decomposition(body, model.plant.mass, model.plant.stiffness)
+    dec = decompose_modes(body, model.plant.mass, model.plant.stiffness)
     full = _full(model, body, gains)
     loop = list(model.loop_parameters)
     mine = np.linalg.eigvals(full.A)

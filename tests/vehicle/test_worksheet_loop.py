@@ -7,11 +7,10 @@ import pytest
 
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.certify import certify_decay_rate
-from maglev_opt.jobs.vehicle import vehicle_study
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.problem import load_problem
 from maglev_opt.vehicle import canted_geometry, force_free_split, quotient, simulate_nonlinear_module, worksheet_layout
-from problems import WORKSHEET
+from problems import WORKSHEET, module_study
 
 TUNED = [4.37e-5, 0.01322, 569.6, 8.72e6]  # a tuned-like design (SI) with a much faster module loop
 WORKSHEET_INERTIA = ['vehicle.pitch_inertia="882500 slug*ft**2"', 'vehicle.yaw_inertia="882500 slug*ft**2"']
@@ -20,7 +19,7 @@ FAST_LOOP = ['loop.coil_time_constant="0.2 ms"', 'loop.delay="0.1 ms"', 'loop.se
 
 def test_closed_form_is_unstable_in_pitch_on_the_worksheet_loop():
     """With the worksheet's inertia (slip 6 kept) the modules' share of pitch is ~3.6 times lighter than the mass they were designed for."""
-    study = vehicle_study(load_problem(WORKSHEET, WORKSHEET_INERTIA), monte_carlo=False, nonlinear_scenarios=())
+    study = module_study(load_problem(WORKSHEET, WORKSHEET_INERTIA), monte_carlo=False, nonlinear_scenarios=())
     st = study.stability
     assert study.vehicle.A.shape == (70, 70) and st["states"] == 62
     assert not st["stable"] and st["dominant_motion"] == "theta" and st["mode_energy_shares"]["theta"] > 0.99
@@ -31,7 +30,7 @@ def test_closed_form_is_unstable_in_pitch_on_the_worksheet_loop():
 
 @pytest.fixture(scope="module")
 def fast_loop():
-    return vehicle_study(load_problem(WORKSHEET, FAST_LOOP), gains=TUNED, monte_carlo=False, nonlinear_scenarios=())
+    return module_study(load_problem(WORKSHEET, FAST_LOOP), TUNED, monte_carlo=False, nonlinear_scenarios=())
 
 
 def test_blockwise_certificate_of_the_70_state_loop(fast_loop):

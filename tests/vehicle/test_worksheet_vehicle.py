@@ -7,11 +7,10 @@ import pytest
 
 from maglev_opt.analysis.responses import simulate, worksheet_scenarios
 from maglev_opt.design.analytic import closed_form_design
-from maglev_opt.jobs.vehicle import vehicle_study
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.problem import load_problem
 from maglev_opt.vehicle import body_inertia, worksheet_layout, worksheet_vehicle
-from problems import FT, INCH, LBF, SLUG, WORKSHEET
+from problems import FT, INCH, LBF, SLUG, WORKSHEET, module_study
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +59,7 @@ def test_figure_8_heave_peak(faithful):
     gust = worksheet_scenarios(problem)["gust"]
     module_peak = abs(simulate(model.closed_loop(gains), gust).peak("gap_error")[1])
     assert module_peak / INCH == pytest.approx(0.0038, abs=5e-5)
-    study = vehicle_study(problem, gains=gains, monte_carlo=False, nonlinear_scenarios=())
+    study = module_study(problem, gains, monte_carlo=False, nonlinear_scenarios=())
     heave = study.motions["gust"]["z"]["peak"]
     assert heave / INCH == pytest.approx(0.003, abs=2e-4)
     assert heave == pytest.approx(math.cos(math.radians(35)) * module_peak, rel=1e-6)
@@ -71,5 +70,5 @@ def test_figure_8_heave_peak(faithful):
 def test_worksheet_vehicle_is_not_certified(faithful):
     """Heave and sway are free double integrators and pitch/yaw undamped in eq. 29-32: never certified."""
     problem, model, gains, *_ = faithful
-    study = vehicle_study(problem, gains=gains, monte_carlo=False, nonlinear_scenarios=())
+    study = module_study(problem, gains, monte_carlo=False, nonlinear_scenarios=())
     assert study.certificate["certified"] is False
