@@ -116,7 +116,7 @@ def test_a_stable_closed_form_exits_0(capsys, bandwidth):
 USAGE = [
     ["sweep", str(SWEEP), "--workers", "two"],
     ["run", str(WORKSHEET), "--workers", "1.5"],
-    ["vehicle", str(VEHICLE), "--design", "x.json"],
+    ["vehicle", str(VEHICLE), "--design"],
     ["sweep", str(SWEEP), "--executor", "mpi"],
     ["fly", str(WORKSHEET)],
     ["analytic", str(WORKSHEET), "--frobnicate"],
@@ -137,6 +137,16 @@ def test_argparse_errors_are_one_line_with_the_fix(capsys, argv):
     line = _one_line(captured)
     assert line.startswith("maglev-opt") and "error:" in line and "fix: see maglev-opt" in line and "--help" in line
     assert "usage:" not in captured.err and captured.out == ""
+
+
+@pytest.mark.parametrize("command", ["certify", "vehicle", "export"])
+def test_a_missing_design_file_is_one_line_exit_2_in_every_sub_command(capsys, command, tmp_path):
+    """``--design FILE`` is read by the one design resolution: the same message from every sub-command that takes it."""
+    argv = [command, str(VEHICLE), "--design", "x.json"] + (["--out", str(tmp_path / "o")] if command == "export" else [])
+    assert main(argv) == 2
+    line = _one_line(capsys.readouterr())
+    assert line == ("maglev-opt: error: --design x.json: no such file and not 'analytic' or 'tuned'; fix: use --design analytic, "
+                    "--design tuned or --design FILE.json (the JSON that analytic --json or tune --json prints)")
 
 
 def test_a_bug_is_one_line_and_exit_4(capsys, monkeypatch):
