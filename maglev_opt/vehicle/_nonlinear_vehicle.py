@@ -34,13 +34,13 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
-import scipy.integrate
 
 from ..analysis.responses import Scenario, simulate
 from ..model.closed_loop import OUTPUT_NAMES, LoopStructure
 from ..model.magnet import OperatingPoint
 from ._geometry import DOF_NAMES, VehicleBody
-from ._nonlinear import CONTACT, Budget, BudgetExceeded, controller_matrices, terminal_event
+from ._integrate import CONTACT, RunStopped, Segment, integrate, linear_segments
+from ._nonlinear import controller_matrices
 from ._passing import passing_step
 from ._scenarios import vehicle_scenarios
 
@@ -53,7 +53,7 @@ NONLINEAR_VEHICLE_UNITS = {
 }
 
 
-class _AlgebraicLoopFailure(Exception):
+class _AlgebraicLoopFailure(RunStopped):
     """Newton's method on the acceleration loop did not converge (recorded as a failure, never raised out)."""
 
 
@@ -88,7 +88,7 @@ def nonlinear_vehicle_scenarios(problem, body: VehicleBody) -> dict:
     return out
 
 
-def input_segments(scenario, n_modules: int) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
+def input_segments(scenario, n_modules: int) -> list[Segment]:
     """(t0, t1, u(t0+), du/dt) per interval on which the inputs (loads, g_1..g_n) are linear."""
     n_u = len(LOAD_NAMES) + n_modules
     if isinstance(scenario, GuidewaySteps):
@@ -98,14 +98,12 @@ def input_segments(scenario, n_modules: int) -> list[tuple[float, float, np.ndar
         for t0, t1 in zip(knots[:-1], knots[1:]):
             u = np.zeros(n_u)
             u[len(LOAD_NAMES):] = np.where(arrival <= t0, scenario.heights, 0.0)
-            out.append((float(t0), float(t1), u, np.zeros(n_u)))
+            out.append(Segment(float(t0), float(t1), u, np.zeros(n_u)))
         return out
     values = np.asarray(scenario.values, dtype=float)
     if values.shape[1] != n_u:
         raise ValueError(f"scenario {scenario.name!r} has {values.shape[1]} inputs; the vehicle takes {n_u} (Fz, Fy, g1..g{n_modules})")
-    times = scenario.times
-    return [(float(times[k]), float(times[k + 1]), values[k], (values[k + 1] - values[k]) / (times[k + 1] - times[k]))
-            for k in range(len(times) - 1)]
+    return linear_segments(scenario.times, values)
 
 
 class NonlinearVehicleModel:
@@ -371,101 +369,21 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
     """
     started = time.monotonic()
     model = NonlinearVehicleModel(structure, gains, plant, loop, body, coil_limit, channels)
-    n = model.n_modules
+    n, nd, nL = model.n_modules, model.n_dof, len(LOAD_NAMES)
     z0 = model.z0
-    segments = input_segments(scenario, n)
-    horizon = segments[-1][1]
-    current = {"t0": 0.0, "u0": segments[0][2], "du": segments[0][3]}
 
-    def inputs(t):
-        return current["u0"] + (t - current["t0"]) * current["du"]
+    def gaps(X, u):
+        return z0 + u[nL:] - model.J @ X[:nd]
 
-    budget = Budget(max_calls)
-
-    def rhs(t, X):
-        budget(t)
-        return model.rhs(X, inputs(t))
-
-    def jac(t, X):
-        return model.jacobians(X, inputs(t))[0]
-
-    def gaps(t, X):
-        return z0 + inputs(t)[len(LOAD_NAMES):] - model.J @ X[:model.n_dof]
-
-    def contact(t, X):
-        # Declared at 1 % of z0 as for the single module: K I^2 / z^2 is 10^4 F0/n there, nothing pulls it back.
-        return float(gaps(t, X).min()) - CONTACT * z0
-
-    def drop(t, X):
-        return 2 * z0 - float(gaps(t, X).max())
-
-    contact.terminal, contact.direction = True, -1
-    drop.terminal, drop.direction = True, -1
-    X = np.zeros(model.n_states)
-    ts, Xs, seg_of = [np.array([0.0])], [X[None, :]], [np.array([0])]
-    crashed = dropped = False
-    failure = ""
-    for k, (t0, t1, u0, du) in enumerate(segments):
-        current.update(t0=t0, u0=u0, du=du)
-        n_eval = max(10, int(samples * (t1 - t0) / horizon))
-        sol, stop = None, False
-        # LSODA's dense output can straddle an event it cannot bracket on a runaway; Radau then keeps the trajectory.
-        for solver in dict.fromkeys((method, "Radau")):
-            try:
-                sol = scipy.integrate.solve_ivp(rhs, (t0, t1), X, method=solver, jac=jac, max_step=max_step, rtol=rtol, atol=atol,
-                                                t_eval=np.linspace(t0, t1, n_eval + 1)[1:], events=(contact, drop))
-                if sol.status < 0:  # the integrator gave up (no usable samples): the next method, or a recorded failure
-                    failure, sol = f"{solver}: {sol.message} at t ~ {t0:.6g} s", None
-                    continue
-                failure = ""
-                break
-            except ValueError as exc:
-                failure = f"{exc} at t ~ {t0:.6g} s"
-            except (BudgetExceeded, _AlgebraicLoopFailure) as exc:
-                failure, stop = str(exc), True
-                break
-        if stop or sol is None:
-            break
-        ts.append(sol.t)
-        Xs.append(sol.y.T)
-        seg_of.append(np.full(sol.t.size, k))
-        if sol.status == 1:
-            crashed, dropped, t_end, X_end = terminal_event(sol)
-            keep = sol.t < t_end
-            ts[-1], Xs[-1], seg_of[-1] = sol.t[keep], sol.y.T[keep], seg_of[-1][keep]
-            ts.append(np.array([t_end]))
-            Xs.append(X_end[None, :])
-            seg_of.append(np.array([k]))
-            break
-        X = sol.y[:, -1]
-    t = np.concatenate(ts)
-    Xa = np.vstack(Xs)
-    segs = np.concatenate(seg_of)
-    finite = np.all(np.isfinite(Xa), axis=1)
-    t, Xa, segs = t[finite], Xa[finite], segs[finite]
-    gap, coil, sc = np.empty((len(t), n)), np.empty((len(t), n)), np.empty((len(t), n))
-    last = len(t) - 1
-    for j, (tj, Xj, kj) in enumerate(zip(t, Xa, segs)):
-        # Each sample's inputs, right-continuous at the segment ends (a step met at t_i is under the module at t_i),
-        # except the last sample of a run stopped by an event, which belongs to the segment it stopped in.
-        if not (j == last and (crashed or dropped)) and kj + 1 < len(segments) and tj >= segments[kj + 1][0]:
-            kj += 1
-        s0, _, u0, du = segments[kj]
-        try:
-            sig = model.signals(Xj, u0 + (tj - s0) * du)
-        except _AlgebraicLoopFailure as exc:
-            failure = failure or str(exc)
-            if j == 0:  # not even the first sample: keep the equilibrium the run started from (before any input acts)
-                sig = model.signals(Xj, np.zeros_like(u0))
-                gap[0], coil[0], sc[0] = sig["gap"], sig["coil"], sig["sc"]
-                j = 1
-            t, gap, coil, sc, Xa = t[:j], gap[:j], coil[:j], sc[:j], Xa[:j]
-            break
-        gap[j], coil[j], sc[j] = sig["gap"], sig["coil"], sig["sc"]
+    run = integrate(model.rhs, lambda X, u: model.jacobians(X, u)[0], gaps, input_segments(scenario, n), np.zeros(model.n_states), z0,
+                    samples=samples, max_step=max_step, rtol=rtol, atol=atol, max_calls=max_calls, method=method)
+    run, signals = run.signals(model.signals)
+    t = run.t
+    gap, coil, sc = (np.array([s[k] for s in signals]).reshape(len(t), n) for k in ("gap", "coil", "sc"))
     failed_module = None
-    if crashed or dropped:
-        failed_module = int(np.argmin(gap[-1]) if crashed else np.argmax(gap[-1])) + 1
-        if crashed:
+    if run.on_event:
+        failed_module = int(np.argmin(gap[-1]) if run.crashed else np.argmax(gap[-1])) + 1
+        if run.crashed:
             gap[-1, failed_module - 1] = 0.0  # on the rail (as the single module reports it): the event located contact
     i_min = np.argmin(gap, axis=0)
     errors = gap - z0
@@ -473,8 +391,8 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
     label = "decentralized" if channels is None or np.array_equal(model.channels, np.eye(n)) else f"{model.n_channels} channels"
     return NonlinearVehicleResult(
         scenario.name, label, gap.min(axis=0), t[i_min], np.abs(errors).max(axis=0), errors[-1], np.abs(coil).max(axis=0),
-        np.abs(sc).max(axis=0), saturated, crashed, dropped, float(t[-1]), z0, model.coil_limit, t, gap, coil, sc,
-        Xa[:, :model.n_dof], failure, failed_module, budget.calls, time.monotonic() - started)
+        np.abs(sc).max(axis=0), saturated, run.crashed, run.dropped, float(t[-1]), z0, model.coil_limit, t, gap, coil, sc,
+        run.X[:, :nd], run.failure, failed_module, run.rhs_calls, time.monotonic() - started)
 
 
 #: Small-signal agreement the nonlinear vehicle must reach with the linear coupled loop (relative to each signal's peak,
