@@ -1,4 +1,16 @@
-"""maglev-opt: levitation control design for an EMS maglev train."""
+"""maglev-opt: levitation control design for an EMS maglev train.
+
+``import maglev_opt as mo`` gives the library (:mod:`maglev_opt.api`), one function per job of the command line:
+
+* :func:`load_problem` (``Problem.with_`` to change keys afterwards), :class:`Problem`;
+* :func:`closed_form`, :func:`tune`, :func:`resolve_design` -> a :class:`Controller` with gains;
+* :func:`certify_design`, :func:`simulate` (a :class:`Response` with ``.peak``, ``.plot``, ``.to_dataframe``),
+  :func:`vehicle_study`, :func:`run` (the whole study into a directory, with :class:`SweepOptions`);
+* the errors every job raises on purpose: :class:`MaglevError` and its :class:`ProblemError`, :class:`UsageError`,
+  :class:`DesignFailure`.
+
+The names are imported on first use (PEP 562): ``import maglev_opt`` stays cheap, so ``maglev-opt --help`` does.
+"""
 
 import os as _os
 
@@ -7,3 +19,17 @@ import os as _os
 # before numpy is first imported; an explicit setting in the environment wins.
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_name, "1")
+
+from .lazy import lazy_exports as _lazy_exports  # noqa: E402
+
+#: The module -> the public names it defines. No name may be a subpackage's or module's of maglev_opt: the import
+#: system binds ``maglev_opt.<sub>`` to the submodule on its first import, over the export (tests/test_api.py).
+_MODULES = {
+    ".api": ("SCENARIOS", "Response", "certify_design", "closed_form", "load_problem", "resolve_design",
+             "run", "simulate", "tune", "vehicle_study"),
+    ".errors": ("DesignFailure", "MaglevError", "ProblemError", "UsageError"),
+    ".jobs.run": ("SweepOptions",),
+    ".problem": ("Problem",),
+    ".vehicle": ("Controller",),
+}
+__all__, __getattr__, __dir__ = _lazy_exports(__name__, globals(), _MODULES)

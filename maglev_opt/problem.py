@@ -13,6 +13,7 @@ import difflib
 import hashlib
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -329,6 +330,36 @@ class Problem:
     def replace(self, **sections) -> Problem:
         return dataclasses.replace(self, **sections)
 
+    def with_(self, values: Mapping[str, Any] | None = None, **keys: Any) -> Problem:
+        """A new problem with some keys changed, validated exactly as a problem file with those values would be.
+
+        Parameters
+        ----------
+        values : mapping of str to value, optional
+            Dotted keys, as in the problem file and ``maglev-opt keys`` (``"controller.structure"``,
+            ``"scenarios.gust.force"``), to their new values.
+        **keys
+            The same with ``__`` for each dot: ``controller__structure="decentralized"``, ``tune__starts=1``.
+            Applied after ``values``.
+
+            A value is what the file would hold: a string with its unit for a quantity (``"4 kHz"``,
+            ``"3000 slug"``, ``"2 ms"``), a plain number for a dimensionless key or a count, ``True``/``False``,
+            a string for a choice; ``None`` removes the key, so that its default applies again.
+
+        Returns
+        -------
+        Problem
+            A new problem, with its own TOML (:meth:`to_toml`) and therefore its own :meth:`digest`. Its source
+            (the file it was read from, which names it and its error messages) is this problem's.
+
+        Raises
+        ------
+        ProblemError
+            For an unknown or malformed key, a value of the wrong kind, dimension or range, or a failed cross-check:
+            the same one-line message (file, key, fix) as the file with that value would give.
+        """
+        return parse_document(self.source, set_keys(self.source, self.document, dotted_keys(values, keys)))
+
     def digest(self) -> str:
         """Hash of the effective problem (file plus overrides), used to guard --resume."""
         import tomli_w
@@ -493,6 +524,52 @@ def apply_overrides(source: str, document: dict, overrides: list[str]) -> dict:
     return document
 
 
+def dotted_keys(values: Mapping[str, Any] | None, keys: Mapping[str, Any]) -> dict[str, Any]:
+    """One mapping of dotted keys from ``values`` (dotted already) and Python keywords (``__`` for each dot)."""
+    if values is not None and not isinstance(values, Mapping):
+        raise TypeError(f"overrides are a mapping of dotted keys to values, e.g. {{'plant.mass': '3000 slug'}}, not "
+                        f"{type(values).__name__} (--set strings go to maglev_opt.problem.load_problem(path, [...]))")
+    out = dict(values or {})
+    out.update({name.replace("__", "."): value for name, value in keys.items()})
+    return out
+
+
+def set_keys(source: str, document: dict, values: Mapping[str, Any]) -> dict:
+    """A copy of the TOML tree with each dotted key of ``values`` set to its value (``None``: the key removed).
+
+    A value is a TOML scalar as Python holds it (str, int, float, bool; numpy scalars are taken as their Python
+    value); the tree is validated afterwards by :func:`parse_document`, exactly as a file is.
+    """
+    document = copy.deepcopy(document)
+    for path, value in values.items():
+        example = 'e.g. plant.mass="3000 slug" (plant__mass="3000 slug" as a keyword)'
+        parts = str(path).split(".")
+        if not isinstance(path, str) or len(parts) < 2 or not all(parts):
+            raise ProblemError(source, str(path), "needs a dotted key such as plant.mass", f"write {example}")
+        if hasattr(value, "item") and not isinstance(value, (str, bytes)):  # numpy scalars: their Python value
+            try:
+                value = value.item()
+            except (TypeError, ValueError):
+                pass
+        if value is not None and not isinstance(value, (str, bool, int, float)):
+            raise ProblemError(source, path, f"{value!r} is not a value a problem file can hold",
+                               'give a string with its unit ("4 kHz"), a number, true/false or a string choice')
+        node = document
+        for part in parts[:-1]:
+            child = node.get(part) if value is None else node.setdefault(part, {})
+            if child is None:  # removing a key of a table the file does not have: nothing to remove
+                break
+            if not isinstance(child, dict):
+                raise ProblemError(source, path, f"{part} is a value, not a table", "set the value itself")
+            node = child
+        else:
+            if value is None:
+                node.pop(parts[-1], None)
+            else:
+                node[parts[-1]] = value
+    return document
+
+
 def _cross_checks(source: str, model: ModelOptions, plant: PlantSpec) -> None:
     given = [plant.stiffness is not None, plant.current_gain is not None]
     if any(given) and not all(given):
@@ -559,8 +636,17 @@ def parse_document(source: str, document: dict) -> Problem:
     return problem
 
 
-def load_problem(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Problem:
+def load_problem(path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, values: Mapping[str, Any] | None = None) -> Problem:
     """Read, override and validate a problem file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML problem file.
+    overrides : sequence of str, optional
+        ``--set`` overrides, ``KEY=VALUE`` with a TOML value (``'plant.mass="3000 slug"'``).
+    values : mapping of str to value, optional
+        Dotted keys to Python values, applied after ``overrides`` (see :meth:`Problem.with_`).
 
     Raises
     ------
@@ -580,6 +666,8 @@ def load_problem(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) 
     except tomllib.TOMLDecodeError as exc:
         raise ProblemError(source, "", f"not valid TOML ({exc})", "fix the TOML syntax there (strings in double quotes, one key = value per line)") from None
     document = apply_overrides(source, document, list(overrides))
+    if values:
+        document = set_keys(source, document, values)
     return parse_document(source, document)
 
 

@@ -7,9 +7,10 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "maglev_opt"
 #: Layers along the data flow. A package may import only from the layers listed before it: the jobs compute
-#: and never draw, the report draws the jobs' typed results, the CLI wires the two together.
+#: and never draw, the report draws the jobs' typed results, the CLI wires the two together, and the library
+#: (api.py, ``import maglev_opt as mo``) beside it does the same for Python callers.
 LAYERS = (("base", "problem"), ("model",), ("analysis",), ("design",), ("certify",), ("vehicle",), ("sweep",),
-          ("jobs",), ("report",), ("cli",))
+          ("jobs",), ("report",), ("api", "cli"))
 
 BASE = {"errors", "units", "results", "linalg", "display", "parallel", "interrupts", "lazy"}
 
