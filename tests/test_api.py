@@ -301,10 +301,6 @@ def test_vehicle_study_hands_the_controller_to_the_job(decentralized, monkeypatc
 
 @pytest.mark.slow
 def test_vehicle_study_of_the_closed_form(decentralized):
-    import maglev_opt.jobs.vehicle as job
-
-    if "gains" in inspect.signature(job.vehicle_study).parameters:
-        pytest.skip("jobs.vehicle.vehicle_study still takes gains=; mo.vehicle_study is written for vehicle_study(problem, controller)")
     study = mo.vehicle_study(decentralized.with_(vehicle__horizon="2 s"), "analytic", monte_carlo=False, nonlinear_scenarios=())
     assert study.design == "analytic" and study.to_dict()["structure"] == "decentralized"
 
