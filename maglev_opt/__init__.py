@@ -5,7 +5,7 @@
 * :func:`load_problem` (``Problem.with_`` to change keys afterwards), :class:`Problem`;
 * :func:`closed_form`, :func:`tune`, :func:`resolve_design` -> a :class:`Controller` with gains;
 * :func:`certify_design`, :func:`simulate` (a :class:`Response` with ``.peak``, ``.plot``, ``.to_dataframe``),
-  :func:`vehicle_study`, :func:`run` (the whole study into a directory, with :class:`SweepOptions`);
+  :func:`vehicle_study`, :func:`run` (the whole study into a directory, with :class:`SweepOptions` and :class:`RunSettings`);
 * the errors every job raises on purpose: :class:`MaglevError` and its :class:`ProblemError`, :class:`UsageError`,
   :class:`DesignFailure`.
 
@@ -28,7 +28,7 @@ _MODULES = {
     ".api": ("SCENARIOS", "Response", "certify_design", "closed_form", "load_problem", "resolve_design",
              "run", "simulate", "tune", "vehicle_study"),
     ".errors": ("DesignFailure", "MaglevError", "ProblemError", "UsageError"),
-    ".jobs.run": ("SweepOptions",),
+    ".jobs.run": ("RunSettings", "SweepOptions"),
     ".problem": ("Problem",),
     ".vehicle": ("Controller",),
 }

@@ -32,7 +32,7 @@ from .problem import load_problem as _load_problem_file
 
 if TYPE_CHECKING:  # the jobs are imported where they run: loading a problem imports no solver
     from .analysis.responses import Scenario
-    from .jobs.run import SweepOptions
+    from .jobs.run import RunSettings, SweepOptions
     from .jobs.run_result import DesignCertificate, RunResult
     from .jobs.tune import ControllerTuneResult
     from .jobs.vehicle import VehicleStudy
@@ -253,7 +253,8 @@ def vehicle_study(problem: Problem, design: Controller | str | os.PathLike, *, m
     return study(problem, controller, monte_carlo=monte_carlo, nonlinear_scenarios=tuple(nonlinear_scenarios))
 
 
-def run(problem: Problem, out: str | os.PathLike, *, sweep: SweepOptions | None = None, progress: bool = True) -> RunResult:
+def run(problem: Problem, out: str | os.PathLike, *, sweep: SweepOptions | None = None, progress: bool = True,
+        settings: RunSettings | None = None) -> RunResult:
     """The whole study, as ``maglev-opt run``: every stage into ``out`` (summary.json, report.html, figures/).
 
     Parameters
@@ -268,6 +269,9 @@ def run(problem: Problem, out: str | os.PathLike, *, sweep: SweepOptions | None 
         has a ``[sweep]`` table. Default: locally, one worker.
     progress : bool, optional
         One line per stage on stderr (default True); False runs silently.
+    settings : RunSettings, optional
+        Which stages run (``stages``) and the vehicle stage's ``monte_carlo`` and ``nonlinear_scenarios``
+        (:class:`~maglev_opt.jobs.run.RunSettings`, keyword-only). Default: every stage, as ``maglev-opt run``.
 
     Returns
     -------
@@ -292,7 +296,7 @@ def run(problem: Problem, out: str | os.PathLike, *, sweep: SweepOptions | None 
     quiet = None if progress else Progress(problem.name, io.StringIO())
     claim_folder(out)  # a claim, not a folder_lock: the run's sweep stage locks the same folder inside it
     try:
-        return run_study(problem, out, sweep=sweep, progress=quiet)
+        return run_study(problem, out, sweep=sweep, progress=quiet, settings=settings)
     finally:
         release_folders()
 

@@ -305,16 +305,23 @@ def test_vehicle_study_of_the_closed_form(decentralized):
     assert study.design == "analytic" and study.to_dict()["structure"] == "decentralized"
 
 
-def test_run_writes_the_study_into_a_folder(decentralized, tmp_path, monkeypatch, capsys):
-    import maglev_opt.jobs.run as job
-
-    monkeypatch.setattr(job, "STAGES", ("analytic",))  # the first stage: the wiring, not the study, is under test
-    result = mo.run(decentralized, tmp_path / "out", progress=False)
+def test_run_writes_the_study_into_a_folder(decentralized, tmp_path, capsys):
+    # The first stage: the wiring, not the study, is under test.
+    result = mo.run(decentralized, tmp_path / "out", progress=False, settings=mo.RunSettings(stages=("analytic",)))
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert result.stages["analytic"].status == "ok" and summary["stages"]["analytic"]["status"] == "ok"
+    assert set(summary["stages"]) == {"analytic"}
     assert summary["problem"]["digest"] == decentralized.digest()
     assert (tmp_path / "out" / "problem.toml").read_text() == decentralized.to_toml()
     assert capsys.readouterr().err == ""  # progress=False: silent
+
+
+def test_run_settings_name_the_stages():
+    with pytest.raises(ValueError, match="unknown stage"):
+        mo.RunSettings(stages=("analytic", "flight"))
+    assert mo.RunSettings(stages=("vehicle", "analytic")).stages == ("analytic", "vehicle")  # in the run's order
+    with pytest.raises(TypeError):
+        mo.RunSettings(("analytic",))  # keyword-only
 
 
 def test_run_refuses_a_folder_another_writer_holds(decentralized, tmp_path):

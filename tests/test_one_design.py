@@ -2,8 +2,9 @@
 
 ``tune`` and ``run`` tune the problem's controller (:func:`~maglev_opt.jobs.tune.tune_controller`); ``certify``,
 ``vehicle`` and ``export`` resolve ``--design`` through :func:`~maglev_opt.jobs.designs.resolve_design`. The test runs
-every sub-command on the worksheet's modal controller (four channels) and on the decentralized one (the module loop)
-and compares the gains each prints. The tuning runs once per structure (a module fixture) and is handed to every
+every sub-command on the worksheet's modal controller (four channels) and on problems/closed_form.toml's decentralized
+one (the module loop; the worksheet's own decentralized tuning finds no feasible design) and compares the gains each
+prints. The tuning runs once per structure (a module fixture) and is handed to every
 sub-command in place of a fresh one: it is deterministic, so a fresh tuning is the same design, only slower.
 """
 
@@ -15,8 +16,8 @@ import json
 
 import pytest
 
+import maglev_opt as mo
 from maglev_opt.cli.main import main
-from maglev_opt.jobs import run as run_job
 from maglev_opt.jobs import tune as tune_job
 from maglev_opt.jobs.designs import resolve_design
 from maglev_opt.problem import load_problem
@@ -27,7 +28,8 @@ pytestmark = pytest.mark.slow
 
 #: Fewer starts and short responses: the gains, not the figures, are under test.
 QUICK = ["tune.starts=1", 'vehicle.horizon="0.1 s"']
-STRUCTURES = {"modal": [], "decentralized": ['controller.structure="decentralized"']}
+#: structure -> (problem file, overrides)
+STRUCTURES = {"modal": (WORKSHEET, []), "decentralized": (ROOT / "problems" / "closed_form.toml", [])}
 
 
 def _cli(*argv: str) -> tuple[int, dict, str]:
@@ -52,37 +54,37 @@ def _rows(gains: dict, names: tuple[str, ...]) -> list[list[float]]:
 @pytest.fixture(scope="module", params=list(STRUCTURES))
 def tuned(request):
     """(overrides, the tuning every sub-command gets): tuned once, here."""
-    overrides = STRUCTURES[request.param] + QUICK
-    result = tune_job.tune_controller(load_problem(WORKSHEET, overrides))
+    path, overrides = STRUCTURES[request.param]
+    overrides = overrides + QUICK
+    result = tune_job.tune_controller(load_problem(path, overrides))
     assert result.ok, result.status
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(tune_job, "tune_controller", lambda problem, **kw: result)
-        yield overrides, result
+        yield path, overrides, result
 
 
-def test_tuned_is_one_design_in_every_sub_command(tuned, tmp_path, monkeypatch):
-    overrides, result = tuned
-    problem = load_problem(WORKSHEET, overrides)
+def test_tuned_is_one_design_in_every_sub_command(tuned, tmp_path):
+    path, overrides, result = tuned
+    problem = load_problem(path, overrides)
     expected = [list(g) for g in result.design.gains]
     names = result.design.names
     sets = _sets(overrides)
 
-    code, tune, err = _cli("tune", str(WORKSHEET), *sets, "--json")
+    code, tune, err = _cli("tune", str(path), *sets, "--json")
     assert code == 0, err
     assert _rows({n: c["gains"] for n, c in tune["channels"].items()} if len(names) > 1 else tune["gains"], names) == expected
 
-    code, cert, err = _cli("certify", str(WORKSHEET), *sets, "--design", "tuned", "--json")
+    code, cert, err = _cli("certify", str(path), *sets, "--design", "tuned", "--json")
     assert code == 0, err
     certified = [cert["gains"]] if len(names) == 1 else [c["gains"] for c in cert["channels"].values()]
     assert [[g[k] for k in GAIN_NAMES] for g in certified] == expected
 
-    code, veh, err = _cli("vehicle", str(WORKSHEET), *sets, "--design", "tuned", "--json")
+    code, veh, err = _cli("vehicle", str(path), *sets, "--design", "tuned", "--json")
     assert veh, err
     assert _rows(veh["gains"], names) == expected and veh["design"] == "tuned"
 
-    # run's tune stage (the stages after it are not what is compared)
-    monkeypatch.setattr(run_job, "STAGES", ("analytic", "tune"))
-    code, _, err = _cli("run", str(WORKSHEET), *sets, "--out", str(tmp_path / "run"))
+    # run's tune stage (the stages after it are not what is compared), through the library (the CLI's run is its wrapper)
+    mo.run(problem, tmp_path / "run", progress=False, settings=mo.RunSettings(stages=("analytic", "tune")))
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     tuned_run = summary["tune"]
     assert _rows({n: c["gains"] for n, c in tuned_run["channels"].items()} if len(names) > 1 else tuned_run["gains"], names) == expected
@@ -92,21 +94,22 @@ def test_tuned_is_one_design_in_every_sub_command(tuned, tmp_path, monkeypatch):
 @pytest.mark.parametrize("structure", list(STRUCTURES))
 def test_analytic_is_one_design_in_every_sub_command(structure):
     """The closed form at each channel's plant: what tune shows beside each channel, and what certify and vehicle take."""
-    overrides = STRUCTURES[structure] + QUICK
-    problem = load_problem(WORKSHEET, overrides)
+    path, overrides = STRUCTURES[structure]
+    overrides = overrides + QUICK
+    problem = load_problem(path, overrides)
     controller = resolve_design(problem, "analytic")
     expected = [list(g) for g in controller.gains]
     names = channel_set(problem).names
     sets = _sets(overrides)
-    code, cert, err = _cli("certify", str(WORKSHEET), *sets, "--design", "analytic", "--json")
+    code, cert, err = _cli("certify", str(path), *sets, "--design", "analytic", "--json")
     assert code == 0, err
     certified = [cert["gains"]] if len(names) == 1 else [c["gains"] for c in cert["channels"].values()]
     assert [[g[k] for k in GAIN_NAMES] for g in certified] == expected
-    code, veh, err = _cli("vehicle", str(WORKSHEET), *sets, "--json")  # analytic is the default
+    code, veh, err = _cli("vehicle", str(path), *sets, "--json")  # analytic is the default
     assert _rows(veh["gains"], names) == expected and veh["design"] == "analytic"
     # maglev-opt analytic prints the module loop's closed form: the decentralized controller's one channel
-    code, analytic, err = _cli("analytic", str(WORKSHEET), *sets, "--json")
-    module = resolve_design(load_problem(WORKSHEET, STRUCTURES["decentralized"] + QUICK), "analytic")
+    code, analytic, err = _cli("analytic", str(path), *sets, "--json")
+    module = resolve_design(load_problem(path, [*overrides, 'controller.structure="decentralized"']), "analytic")
     assert [[analytic["gains"][k] for k in GAIN_NAMES]] == [list(g) for g in module.gains]
 
 
@@ -119,5 +122,5 @@ def test_the_committed_run_shows_the_same_closed_forms():
     assert _rows(summary["vehicle"]["analytic_modal"]["gains"], own.names) == [list(g) for g in own.gains]
     for name, row in zip(own.names, own.gains):
         assert [summary["tune"]["channels"][name]["analytic"][k] for k in GAIN_NAMES] == list(row)
-    module = resolve_design(load_problem(WORKSHEET, STRUCTURES["decentralized"]), "analytic")
+    module = resolve_design(load_problem(WORKSHEET, ['controller.structure="decentralized"']), "analytic")
     assert [summary["vehicle"]["analytic"]["gains"][k] for k in GAIN_NAMES] == list(module.gains[0])

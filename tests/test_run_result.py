@@ -64,13 +64,13 @@ def test_the_verdict_is_the_worst_stage_and_interrupted_when_a_stage_is_missing(
     assert RunVerdict.of(partial) == RunVerdict("interrupted", 1, False)
 
 
-def test_the_run_job_computes_without_drawing(tmp_path, monkeypatch):
+def test_the_run_job_computes_without_drawing(tmp_path):
     """Without the report's writers the driver writes summary.json (its typed result's rendering) and no figure."""
     import maglev_opt.jobs.run as job
     from maglev_opt.problem import load_problem
 
-    monkeypatch.setattr(job, "STAGES", ("analytic",))
-    study = job.RunStudy(load_problem(WORKSHEET), tmp_path, progress=job.Progress("w", stream=open(tmp_path / "log", "w")))
+    study = job.RunStudy(load_problem(WORKSHEET), tmp_path, progress=job.Progress("w", stream=open(tmp_path / "log", "w")),
+                         settings=job.RunSettings(stages=("analytic",)))
     result = study.run()
     assert result.status == "interrupted" and result.analytic is not None and result.figures == []
     stored = json.loads((tmp_path / "summary.json").read_text())

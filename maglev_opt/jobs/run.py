@@ -49,7 +49,7 @@ from .run_result import (
 )
 from .tune import violations
 
-__all__ = ["DESIGNS", "STAGES", "Progress", "RunStudy", "StageRecord", "RunVerdict", "SweepOptions", "summary_units", "worksheet_slips"]
+__all__ = ["DESIGNS", "NONLINEAR_SCENARIOS", "STAGES", "Progress", "RunSettings", "RunStudy", "StageRecord", "RunVerdict", "SweepOptions", "summary_units", "worksheet_slips"]
 
 #: ``figures(stage, result, figures_dir) -> [FigureRecord]``: draws what a stage produced.
 StageFigures = Callable[[str, RunResult, Path], list]
@@ -64,11 +64,12 @@ class Progress:
         self.name = name
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.total = len(STAGES)  # the stages the run counts (RunStudy sets its own)
         self._stop: threading.Event | None = None
 
     def start(self, index: int, stage: str) -> None:
         self.t0 = time.perf_counter()
-        self.label = f"maglev-opt run: {self.name}: [{index}/{len(STAGES)}] {stage}"
+        self.label = f"maglev-opt run: {self.name}: [{index}/{self.total}] {stage}"
         print(self.label + " ...", end="" if self.tty else "\n", file=self.stream, flush=True)
         if self.tty:
             self._stop = threading.Event()
@@ -79,7 +80,7 @@ class Progress:
             print(f"\r{self.label} ... {time.perf_counter() - self.t0:.0f} s", end="", file=self.stream, flush=True)
 
     def resumed(self, index: int, stage: str, status: str) -> None:
-        print(f"maglev-opt run: {self.name}: [{index}/{len(STAGES)}] {stage}: {status} (kept from the stopped run)",
+        print(f"maglev-opt run: {self.name}: [{index}/{self.total}] {stage}: {status} (kept from the stopped run)",
               file=self.stream, flush=True)
 
     def note(self, text: str) -> None:
@@ -120,6 +121,37 @@ class SweepOptions:
 CHECKPOINT = ".run-state.pickle"
 
 
+#: The module scenarios the vehicle stage runs on the nonlinear magnet by default (every one).
+NONLINEAR_SCENARIOS = ("gust", "descent", "step", "combined")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RunSettings:
+    """What a run computes beyond the problem file: keyword-only options of :class:`RunStudy` (``mo.run(settings=...)``).
+
+    Parameters
+    ----------
+    stages
+        The stages to run, a subset of ``STAGES`` (run in ``STAGES`` order); the others are absent from the result.
+    monte_carlo
+        The vehicle stage cross-checks the module's ride quality by Monte Carlo.
+    nonlinear_scenarios
+        The module scenarios the vehicle stage runs on the nonlinear magnet; ``()`` also skips the nonlinear car.
+    """
+
+    stages: tuple[str, ...] | None = None  # None: every stage
+    monte_carlo: bool = True
+    nonlinear_scenarios: tuple[str, ...] = NONLINEAR_SCENARIOS
+
+    def __post_init__(self):
+        stages = STAGES if self.stages is None else self.stages
+        unknown = [s for s in stages if s not in STAGES]
+        if unknown:
+            raise ValueError(f"unknown stage(s) {', '.join(unknown)}; the stages are {', '.join(STAGES)}")
+        object.__setattr__(self, "stages", tuple(s for s in STAGES if s in stages))
+        object.__setattr__(self, "nonlinear_scenarios", tuple(self.nonlinear_scenarios))
+
+
 class _ResultsPickler(pickle.Pickler):
     """Pickles what the stages computed, not the solvers that computed it: a tuner (its NLP) and any CasADi object
     become None. No later stage uses them, and with them the worksheet's modal tune alone pickles to 1 GB in 25 s."""
@@ -140,12 +172,14 @@ class RunStudy:
     """
 
     def __init__(self, problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress: Progress | None = None,
-                 figures: StageFigures | None = None, report: Report | None = None):
+                 figures: StageFigures | None = None, report: Report | None = None, settings: RunSettings | None = None):
         self.problem = problem
+        self.settings = settings or RunSettings()
         self.out = Path(out_dir)
         self.figures_dir = self.out / "figures"
         self.sweep_options = sweep or SweepOptions()
         self.progress = progress or Progress(problem.name)
+        self.progress.total = len(self.settings.stages)
         self.draw = figures
         self.report = report
         self.model = None  # the problem's LoopModel, set by the analytic stage
@@ -173,7 +207,7 @@ class RunStudy:
         # Ctrl-C arrives as KeyboardInterrupt and is recorded by _stage the same way.
         with on_interrupt(self._interrupted):
             try:
-                for index, name in enumerate(STAGES, start=1):
+                for index, name in enumerate(self.settings.stages, start=1):
                     if name in done:
                         self.progress.resumed(index, name, self.result.stages[name].status)
                         continue
@@ -201,13 +235,14 @@ class RunStudy:
 
     def _interrupted(self, name: str, signum: int) -> None:
         """Record a stop by ``signum`` in stage ``name``: that stage interrupted, the later ones not run; summary.json."""
-        if name not in STAGES:  # stopped between stages or before the first: the first stage not recorded
-            name = next((s for s in STAGES if s not in self.result.stages), None)
+        stages = self.settings.stages
+        if name not in stages:  # stopped between stages or before the first: the first stage not recorded
+            name = next((s for s in stages if s not in self.result.stages), None)
         how = signal.Signals(signum).name
         # The running stage's progress line is ended (on a terminal it is still counting seconds).
         seconds = self.progress.done(INTERRUPTED, f"stopped by {how}") if self._running is not None else 0.0
         self._running = None
-        for later in STAGES:
+        for later in stages:
             if later == name:
                 self.result.stages[later] = StageRecord(INTERRUPTED, f"stopped by {how}; nothing of this stage is kept",
                                                         128 + signum, seconds)
@@ -394,7 +429,8 @@ class RunStudy:
         chosen, why = self._chosen_design()
         out, problems, others = {}, [], []
         for name, design in {**self.designs, **self.vehicle_only}.items():
-            study = vehicle_study(self.problem, design)
+            study = vehicle_study(self.problem, design, monte_carlo=self.settings.monte_carlo,
+                                  nonlinear_scenarios=self.settings.nonlinear_scenarios)
             out[name] = study
             (problems if name == chosen else others).extend(f"{name}: {f}" for f in study.failures)
         self.result.vehicle = out

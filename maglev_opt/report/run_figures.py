@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..jobs.run import RunStudy, SweepOptions
+from ..jobs.run import RunSettings, RunStudy, SweepOptions
 from ..jobs.run_result import FigureRecord, RunResult
 from ..model.plant import open_loop
 from ..problem import Problem
@@ -141,7 +141,8 @@ def stage_figures(stage: str, result: RunResult, figures_dir: Path) -> list[Figu
     return draw(result, Path(figures_dir))
 
 
-def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress=None) -> RunResult:
+def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress=None,
+              settings: RunSettings | None = None) -> RunResult:
     """Run every stage for ``problem`` into ``out_dir``: summary.json, figures/ and report.html.
 
     Parameters
@@ -154,6 +155,8 @@ def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = N
         Executor options for the sweep stage (used only when the problem has a ``[sweep]`` table).
     progress
         Stage lines on stderr (default); pass ``Progress(name, stream)`` to redirect them.
+    settings
+        Which stages run and the vehicle stage's options (:class:`~maglev_opt.jobs.run.RunSettings`); default all.
 
     Returns
     -------
@@ -161,9 +164,10 @@ def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = N
         Every stage's typed result; ``exit_code`` 0 when every design is verified and certified, 1 for a
         design failure (and 2 when a stage rejected its input). ``to_dict()`` is summary.json.
     """
-    return run_driver(problem, out_dir, sweep=sweep, progress=progress).run()
+    return run_driver(problem, out_dir, sweep=sweep, progress=progress, settings=settings).run()
 
 
-def run_driver(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress=None) -> RunStudy:
+def run_driver(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress=None,
+               settings: RunSettings | None = None) -> RunStudy:
     """The run's driver with the report's figures and page attached (call ``.run()``)."""
-    return RunStudy(problem, out_dir, sweep=sweep, progress=progress, figures=stage_figures, report=write_report)
+    return RunStudy(problem, out_dir, sweep=sweep, progress=progress, figures=stage_figures, report=write_report, settings=settings)
