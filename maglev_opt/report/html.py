@@ -1,9 +1,12 @@
 """report.html: one self-contained page (SVG figures inline) of a run's typed result, rendered from its summary.json form.
 
 Every number on the page is looked up in that dict by its path and printed in
-the problem's display units; its element carries the path, the unit it is
-printed in and the SI unit of the stored value (``data-path``, ``data-unit``,
-``data-si``), so a reader, or a test, can check each one against summary.json.
+the problem's display units; its SI unit is the one :mod:`.field_units` finds
+declared for that path, never one stated where it is printed. Its element
+carries the path, the unit it is printed in and the SI unit of the stored value
+(``data-path``, ``data-unit``, ``data-si``), so a reader, or a test, can check
+each one against summary.json. A value shown n/a carries its path too: a check
+tells a renamed key (missing) from a value that does not exist (null).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from types import SimpleNamespace
 from ..display import Display, display_kind
 from ..jobs.run_result import RunResult
 from ..results import finite
+from .field_units import SummaryUnits, value_at
 
 #: Sections of the page in order: (id, heading). Tests check that each is present.
 SECTIONS = (
@@ -47,68 +51,91 @@ code{background:#f5f5f5;padding:0 .2em}.na{color:#999}
 """
 
 _DEG = 180.0 / math.pi
-ANGLES = ("theta", "psi", "phi")
+#: How a number in each SI unit is shown unless its call site prefers otherwise: in the problem's display units
+#: where it names one, angles in degrees, speeds in km/h, a ratio of like units as a plain number; any other
+#: unit as itself ("si").
+DEFAULT_SHOW = {"m": "length", "N": "force", "A": "ampere_turns", "kg": "mass", "N/m": "stiffness", "N/A": "current_gain",
+                "A/m": "kf", "A/s": "ampere_turns/s", "rad": "deg", "m/s": "km/h", "m/m": "ratio"}
+#: Every way of showing a number but "si", and the SI unit it shows: a call site may prefer one of these for its
+#: number's unit (a delay in ms, a frequency in Hz), never name the unit itself.
+SHOWS = {show: si for si, show in DEFAULT_SHOW.items()} | {"ms": "s", "Hz": "rad/s"}
 
 
 class Numbers:
-    """Looks numbers up in the summary by path and formats them in display units, tagged for checking."""
+    """Looks numbers up in the summary by path and formats them in display units, tagged for checking.
+
+    Each number's SI unit comes from :class:`~maglev_opt.report.field_units.SummaryUnits` (what the results declare);
+    a call site says at most its significant digits and a way of showing it (``show``, one of :data:`SHOWS`, or "si").
+    """
 
     def __init__(self, summary: dict):
         self.summary = summary
-        self.units = SimpleNamespace(**summary["problem"]["display"])
-        self.show = Display(self.units)
+        self.si_units = SummaryUnits(summary)
+        self.display_units = SimpleNamespace(**summary["problem"]["display"])
+        self.show = Display(self.display_units)
 
     def get(self, path: str):
-        node = self.summary
-        for part in path.split("/"):
-            if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    return None
-                node = node[int(part)]
-            elif isinstance(node, dict):
-                if part not in node:
-                    return None
-                node = node[part]
-            else:
-                return None
-        return node
+        return value_at(self.summary, path)
 
-    def _format(self, v: float, kind: str, digits: int | None) -> tuple[str, str, str, str, int]:
-        """(number, unit label, pint unit of the number, SI unit of v, significant digits)."""
-        u = self.units
-        via_display = {"length": ("m", u.length, self.show.length, 6), "force": ("N", u.force, self.show.force, 6),
-                       "ampere_turns": ("A", u.ampere_turns, self.show.ampere_turns, 6), "mass": ("kg", u.mass, self.show.mass, 6),
-                       "stiffness": ("N/m", f"{u.force}/{u.gain_length}", self.show.stiffness, 7),
-                       "current_gain": ("N/A", f"{u.force}/{u.ampere_turns}", self.show.current_gain, 7),
-                       "kf": ("A/m", f"{u.ampere_turns}/{u.gain_length}", self.show.kf, 6),
-                       "ampere_turns/s": ("A/s", f"{u.ampere_turns}/s", self.show.ampere_turns, 6)}
-        if kind in via_display:
-            si, unit, fmt, n = via_display[kind]
-            number = fmt(v).split(" ", 1)[0]
-            return number, unit, unit, si, n
+    def _format(self, v: float, si: str, show: str, digits: int | None) -> tuple[str, str, str, int]:
+        """(number, unit label, pint unit of the number, significant digits) of ``v`` [``si``] shown as ``show``."""
+        u = self.display_units
+        via_display = {"length": (u.length, self.show.length, 6), "force": (u.force, self.show.force, 6),
+                       "ampere_turns": (u.ampere_turns, self.show.ampere_turns, 6), "mass": (u.mass, self.show.mass, 6),
+                       "stiffness": (f"{u.force}/{u.gain_length}", self.show.stiffness, 7),
+                       "current_gain": (f"{u.force}/{u.ampere_turns}", self.show.current_gain, 7),
+                       "kf": (f"{u.ampere_turns}/{u.gain_length}", self.show.kf, 6),
+                       # Ampere-turns per second scale as ampere-turns do.
+                       "ampere_turns/s": (f"{u.ampere_turns}/s", self.show.ampere_turns, 6)}
+        if show in via_display:
+            unit, fmt, n = via_display[show]
+            return fmt(v).split(" ", 1)[0], unit, unit, n
         n = digits or 4
-        scaled = {"deg": ("rad", "deg", "deg", v * _DEG), "ms": ("s", "ms", "ms", v * 1e3),
-                  "Hz": ("rad/s", "Hz", "Hz", v / (2 * math.pi)), "km/h": ("m/s", "km/h", "km/hour", v * 3.6)}
-        if kind in scaled:
-            si, label, unit, x = scaled[kind]
-            return f"{x:.{n}g}", label, unit, si, n
-        # Everything else is printed in its SI unit (kind is that unit; "1" for a plain number).
-        return f"{v:.{n}g}", "" if kind == "1" else kind, "" if kind == "1" else kind, "" if kind == "1" else kind, n
+        scaled = {"deg": ("deg", "deg", v * _DEG), "ms": ("ms", "ms", v * 1e3), "Hz": ("Hz", "Hz", v / (2 * math.pi)),
+                  "km/h": ("km/h", "km/hour", v * 3.6), "ratio": ("", "", v)}
+        if show in scaled:
+            label, unit, x = scaled[show]
+            return f"{x:.{n}g}", label, unit, n
+        unit = "" if si == "1" else si
+        return f"{v:.{n}g}", unit, unit, n
 
-    def __call__(self, path: str, kind: str, digits: int | None = None) -> str:
+    def __call__(self, path: str, digits: int | None = None, *, show: str | None = None) -> str:
+        """The number at ``path`` in its unit of :class:`SummaryUnits`, shown as ``show`` (default: :data:`DEFAULT_SHOW`).
+
+        Raises
+        ------
+        ValueError
+            For a ``show`` that cannot show the number's SI unit (ms for a length).
+        """
+        si = self.si_units.unit(path)
+        # The stored value's SI unit as the page tags it: "" for a pure number, "?" where nothing declares one.
+        si_tag = "?" if si is None else ("" if si == "1" else si)
         v = self.get(path)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            return '<span class="na">n/a</span>' if v is None else escape(str(v))
-        number, label, unit, si, n = self._format(float(v), kind, digits)
+            # Tagged with its path, so that a check tells a missing key (a renamed one) from a value that does not exist.
+            return f'<span class="na" data-path="{escape(path)}" data-si="{escape(si_tag)}">{"n/a" if v is None else escape(str(v))}</span>'
+        if si is None:
+            number, label, unit, n = f"{v:.{digits or 4}g}", "", "", digits or 4
+        else:
+            show = show or DEFAULT_SHOW.get(si, "si")
+            if show != "si" and SHOWS.get(show) != si:
+                raise ValueError(f"{path} is in {si}: it cannot be shown as {show!r}")
+            number, label, unit, n = self._format(float(v), si, show, digits)
         text = f"{number} {label}".strip()
-        return (f'<span class="num" data-path="{escape(path)}" data-unit="{escape(unit)}" data-si="{escape(si)}" '
+        return (f'<span class="num" data-path="{escape(path)}" data-unit="{escape(unit)}" data-si="{escape(si_tag)}" '
                 f'data-digits="{n}">{escape(text)}</span>')
+
+    def limit(self, path: str) -> str:
+        """A Limit's value, bound or NLP value (or a sweep axis's end), shown as every Limit is: :func:`display_kind` of its unit."""
+        si = self.si_units.unit(path)
+        show, digits = display_kind(si) if si is not None else ("si", None)
+        return self(path, digits, show=show if show in SHOWS else "si")
 
     def text(self, path: str, css: bool = False) -> str:
         """A string or flag from the summary, tagged with its path (``css``: coloured by status)."""
         v = self.get(path)
         if v is None:
-            return '<span class="na">n/a</span>'
+            return f'<span class="na" data-path="{escape(path)}">n/a</span>'
         shown = ("yes" if v else "no") if isinstance(v, bool) else str(v)
         cls = f' class="{_status_class(shown)}"' if css else ""
         return f'<span data-path="{escape(path)}" data-text="1"{cls}>{escape(shown)}</span>'
@@ -171,41 +198,41 @@ class _Page:
         status = s["status"]
         verdict = ("every design verified and certified" if status == "verified"
                    else "at least one design is not verified, not certified or unstable (exit code 1); the numbers below say which")
-        rows = [[escape(name), n.text(f"stages/{name}/status", css=True), n(f"stages/{name}/seconds", "s", 3), escape(st.get("message", ""))]
+        rows = [[escape(name), n.text(f"stages/{name}/status", css=True), n(f"stages/{name}/seconds", 3), escape(st.get("message", ""))]
                 for name, st in s["stages"].items()]
-        return (f'<div class="banner {_status_class(status)}">Status: {n.text("status")}, exit code {n("exit_code", "1")}: {escape(verdict)}</div>'
+        return (f'<div class="banner {_status_class(status)}">Status: {n.text("status")}, exit code {n("exit_code")}: {escape(verdict)}</div>'
                 + _table(["stage", "status", "time", "message"], rows)
-                + f"<p>Whole run: {n('seconds', 's', 3)}.</p>")
+                + f"<p>Whole run: {n('seconds', 3)}.</p>")
 
     def problem(self) -> str:
         n, p = self.n, "problem"
         rows = [("name", n.text(f"{p}/name")), ("title", n.text(f"{p}/title")), ("file", n.text(f"{p}/source")),
                 ("mode", n.text(f"{p}/mode")), ("digest (file with overrides)", n.text(f"{p}/digest"))]
         a = "analytic"
-        plant = [("mass", n(f"{a}/plant/mass", "mass")), ("Kz (stiffness)", n(f"{a}/plant/stiffness", "stiffness")),
-                 ("KIc (current gain)", n(f"{a}/plant/current_gain", "current_gain")), ("nominal gap", n(f"{a}/plant/gap", "length")),
-                 ("nominal ampere-turns", n(f"{a}/plant/ampere_turns", "ampere_turns")), ("lift force", n(f"{a}/plant/force", "force")),
+        plant = [("mass", n(f"{a}/plant/mass")), ("Kz (stiffness)", n(f"{a}/plant/stiffness")),
+                 ("KIc (current gain)", n(f"{a}/plant/current_gain")), ("nominal gap", n(f"{a}/plant/gap")),
+                 ("nominal ampere-turns", n(f"{a}/plant/ampere_turns")), ("lift force", n(f"{a}/plant/force")),
                  ("plant from", n.text(f"{a}/plant/derivation"))]
-        spec = [("damping", n(f"{a}/spec/damping", "1", 6)),
-                ("bandwidth", f"{n(f'{a}/spec/bandwidth', 'Hz', 6)} = {n(f'{a}/spec/bandwidth', 'rad/s', 6)}"),
-                ("coil time constant", n(f"{a}/loop/coil_time_constant", "ms")),
-                ("sensor bandwidth", n(f"{a}/loop/sensor_bandwidth", "Hz")), ("loop delay", n(f"{a}/loop/delay", "ms")),
+        spec = [("damping", n(f"{a}/spec/damping", 6)),
+                ("bandwidth", f"{n(f'{a}/spec/bandwidth', 6, show='Hz')} = {n(f'{a}/spec/bandwidth', 6)}"),
+                ("coil time constant", n(f"{a}/loop/coil_time_constant", show="ms")),
+                ("sensor bandwidth", n(f"{a}/loop/sensor_bandwidth", show="Hz")), ("loop delay", n(f"{a}/loop/delay", show="ms")),
                 ("loop states", escape(", ".join(n.get(f"{a}/loop/states") or [])))]
         sc = f"{p}/scenarios"
-        scen = [("gust force", f"{n(f'{sc}/gust/force', 'force')} for {n(f'{sc}/gust/horizon', 's')}"),
-                ("descent", f"{n(f'{sc}/descent/drop', 'length')} over {n(f'{sc}/descent/duration', 's')} (simulated {n(f'{sc}/descent/horizon', 's')})"),
-                ("step irregularity", f"{n(f'{sc}/step/height', 'length')} for {n(f'{sc}/step/horizon', 's')}"),
-                ("coil limit", n(f"{p}/limits/coil_ampere_turns", "ampere_turns"))]
+        scen = [("gust force", f"{n(f'{sc}/gust/force')} for {n(f'{sc}/gust/horizon')}"),
+                ("descent", f"{n(f'{sc}/descent/drop')} over {n(f'{sc}/descent/duration')} (simulated {n(f'{sc}/descent/horizon')})"),
+                ("step irregularity", f"{n(f'{sc}/step/height')} for {n(f'{sc}/step/horizon')}"),
+                ("coil limit", n(f"{p}/limits/coil_ampere_turns"))]
         unc = f"{p}/uncertainty"
-        models = [("mass factors", f"{n(f'{unc}/mass_min', '1')} to {n(f'{unc}/mass_max', '1')}"),
-                  ("Kz tolerance", n(f"{unc}/stiffness", "1")), ("KIc tolerance", n(f"{unc}/current_gain", "1"))]
+        models = [("mass factors", f"{n(f'{unc}/mass_min')} to {n(f'{unc}/mass_max')}"),
+                  ("Kz tolerance", n(f"{unc}/stiffness")), ("KIc tolerance", n(f"{unc}/current_gain"))]
         return ("<h3>Study</h3>" + _pairs(rows) + "<h3>Plant (one magnet loop)</h3>" + _pairs(plant)
                 + "<h3>Specification and loop dynamics</h3>" + _pairs(spec) + "<h3>Scenarios and limits</h3>" + _pairs(scen)
                 + "<h3>Model set of the tuning (factors of the nominal plant)</h3>" + _pairs(models))
 
     def slips(self) -> str:
         n = self.n
-        rows = [[n(f"slips/{i}/slip", "1"), escape(sl["worksheet"]), n.text(f"slips/{i}/corrected"),
+        rows = [[n(f"slips/{i}/slip"), escape(sl["worksheet"]), n.text(f"slips/{i}/corrected"),
                  escape(sl["correction"] or "-")] for i, sl in enumerate(self.s["slips"])]
         notes = "".join(f"<li>{escape(t)}</li>" for t in (n.get("analytic/notes") or []))
         mode = n.get("problem/mode")
@@ -216,17 +243,16 @@ class _Page:
 
     def gains(self) -> str:
         n = self.n
-        units = {"Ka": "s^2", "Kv": "s", "Ki": "1/s"}
-        rows = [[k, n(f"analytic/gains/{k}", u, 6), n(f"tune/gains/{k}", u, 6)] for k, u in units.items()]
-        rows.append(["Kf", n("analytic/gains/Kf", "kf"), n("tune/gains/Kf", "kf")])
-        rows.append(["omega_z (double zero)", n("analytic/gains/omega_z", "rad/s", 6), n("tune/gains/omega_z", "rad/s", 6)])
-        rows.append(["spectral abscissa (nominal)", n("analytic/spectral_abscissa", "1/s", 6), n("tune/nominal/spectral_abscissa", "1/s", 6)])
+        rows = [[k, n(f"analytic/gains/{k}", 6), n(f"tune/gains/{k}", 6)] for k in ("Ka", "Kv", "Ki")]
+        rows.append(["Kf", n("analytic/gains/Kf"), n("tune/gains/Kf")])
+        rows.append(["omega_z (double zero)", n("analytic/gains/omega_z", 6), n("tune/gains/omega_z", 6)])
+        rows.append(["spectral abscissa (nominal)", n("analytic/spectral_abscissa", 6), n("tune/nominal/spectral_abscissa", 6)])
         table = _table(["gain", "closed form", f"tuned ({n.get('tune/status') or 'not run'})"], rows)
         peaks = []
         for name in ("gust", "descent", "step", "combined"):
             a, t = f"analytic/scenarios/{name}", f"tune/nominal/scenarios/{name}"
-            peaks.append([name, n(f"{a}/peak_gap_error", "length"), n(f"{t}/peak_gap_error", "length"),
-                          n(f"{a}/peak_coil_current", "ampere_turns"), n(f"{t}/peak_coil_current", "ampere_turns")])
+            peaks.append([name, n(f"{a}/peak_gap_error"), n(f"{t}/peak_gap_error"),
+                          n(f"{a}/peak_coil_current"), n(f"{t}/peak_coil_current")])
         return (self.stage_note("tune") + self._modal_lead() + table + "<h3>Peaks on the nominal plant (exact responses)</h3>"
                 + _table(["scenario", "gap error, closed form", "gap error, tuned", "coil, closed form", "coil, tuned"], peaks)
                 + self._modal_channels())
@@ -247,8 +273,8 @@ class _Page:
         for name, ch in channels.items():
             b = f"tune/channels/{name}"
             active = ", ".join(c["name"] for c in ch.get("constraints") or [] if c.get("active")) or "none"
-            rows.append([escape(name), n(f"{b}/channel/mass_factor", "1", 4), n(f"{b}/gains/Ka", "s^2", 6), n(f"{b}/gains/Kv", "s", 6),
-                         n(f"{b}/gains/Ki", "1/s", 6), n(f"{b}/gains/Kf", "kf"), n(f"{b}/nominal/spectral_abscissa", "1/s", 5),
+            rows.append([escape(name), n(f"{b}/channel/mass_factor", 4), n(f"{b}/gains/Ka", 6), n(f"{b}/gains/Kv", 6),
+                         n(f"{b}/gains/Ki", 6), n(f"{b}/gains/Kf"), n(f"{b}/nominal/spectral_abscissa", 5),
                          n.text(f"{b}/status", css=True), escape(active)])
         return ("<h3>Modal channels (each its own NLP, verified at its own models)</h3><p>Each channel measures one rigid-body mode "
                 "through an orthonormal combination of the 12 gap sensors and drives it through the same combination of the coils; "
@@ -262,20 +288,17 @@ class _Page:
             return self.stage_note("tune") + "<p>No constraints were evaluated (the tuner did not return a design).</p>"
         rows, classes = [], []
         for i, c in enumerate(cons):
-            kind, digits = display_kind(c["unit"])  # the Limit carries its unit: nothing is guessed from its name
-            base = f"tune/constraints/{i}"
-            rows.append([escape(c["name"]), n(f"{base}/value", kind, digits), escape("<=" if c.get("sense") == "upper" else ">="),
-                         n(f"{base}/bound", kind, digits), n(f"{base}/nlp_value", kind, digits), n(f"{base}/model", "1"),
+            base = f"tune/constraints/{i}"  # each row in its Limit's own unit: nothing is guessed from its name
+            rows.append([escape(c["name"]), n.limit(f"{base}/value"), escape("<=" if c.get("sense") == "upper" else ">="),
+                         n.limit(f"{base}/bound"), n.limit(f"{base}/nlp_value"), n(f"{base}/model"),
                          n.text(f"{base}/active"), n.text(f"{base}/satisfied", css=True)])
             classes.append("violated" if not c.get("satisfied") else ("active" if c.get("active") else ""))
         objective = n.get("tune/objective_name") or ""
-        # Peak objectives are lengths or ampere-turns; the others (ISE, decay rate) are printed in SI.
-        objective_kind = {"peak_gap_gust": "length", "peak_coil_combined": "ampere_turns"}.get(objective, "1")
         solver = [("status", n.text("tune/status", css=True)),
-                  (f"objective ({objective or 'as posed'}, independent check)", n("tune/objective", objective_kind, 6)),
+                  (f"objective ({objective or 'as posed'}, independent check)", n("tune/objective", 6)),
                   ("closed-form mode", n.text("tune/closed_form_mode")), ("IPOPT return status", n.text("tune/solver/return_status")),
-                  ("iterations", n("tune/solver/iterations", "1")), ("solve time", n("tune/solver/solve_time_s", "s", 3)),
-                  ("build time", n("tune/solver/build_time_s", "s", 3))]
+                  ("iterations", n("tune/solver/iterations")), ("solve time", n("tune/solver/solve_time_s", 3)),
+                  ("build time", n("tune/solver/build_time_s", 3))]
         return (self.stage_note("tune") + "<p>Each limit re-evaluated independently after the solve (exact responses over the full "
                 "horizons, Hamiltonian H-inf for Ms, refined Nyquist crossings for the margins) at every model of the set; the "
                 "worst model is shown. Active: the NLP holds the limit at its bound. Red rows are violated.</p>"
@@ -284,12 +307,13 @@ class _Page:
 
     def robustness(self) -> str:
         n = self.n
-        fields = [("Ms = max |S|", "Ms", "1"), ("at", "Ms_frequency", "rad/s"), ("lower gain margin", "gain_margin_lower", "1"),
-                  ("upper gain margin", "gain_margin_upper", "1"), ("phase margin", "phase_margin", "deg"),
-                  ("gain crossover", "crossover_frequency", "rad/s"), ("delay margin", "delay_margin", "ms")]
+        fields = [("Ms = max |S|", "Ms", None), ("at", "Ms_frequency", None), ("lower gain margin", "gain_margin_lower", None),
+                  ("upper gain margin", "gain_margin_upper", None), ("phase margin", "phase_margin", None),
+                  ("gain crossover", "crossover_frequency", None), ("delay margin", "delay_margin", "ms")]
         channels = list(n.get("robustness/tuned/channels") or {})
-        rows = [[label, n(f"robustness/analytic/{key}", kind), n(f"robustness/tuned/{key}", kind), n(f"tune/robustness/{key}", kind)]
-                + [n(f"robustness/tuned/channels/{c}/{key}", kind) for c in channels] for label, key, kind in fields]
+        rows = [[label, n(f"robustness/analytic/{key}", show=show), n(f"robustness/tuned/{key}", show=show),
+                 n(f"tune/robustness/{key}", show=show)]
+                + [n(f"robustness/tuned/channels/{c}/{key}", show=show) for c in channels] for label, key, show in fields]
         # Every column names its delay model: this stage and the tuner's check both use the exact e^{-jwT}.
         # The tuner's robustness is margins(loop without delay, delay=T): exact whenever its delay is set.
         tuner = (n.text("tune/robustness/delay_model") if n.get("tune/robustness/delay_model") else
@@ -311,7 +335,7 @@ class _Page:
             if channels:  # a modal design: the verdict, then every channel's loop as its own certificate
                 b = f"certificate/{design}"
                 parts.append(f"<h3>{escape(design)} design (modal)</h3>" + _pairs([
-                    ("status", n.text(f"{b}/status", css=True)), ("slowest channel's decay rate", n(f"{b}/decay_rate", "1/s", 6)),
+                    ("status", n.text(f"{b}/status", css=True)), ("slowest channel's decay rate", n(f"{b}/decay_rate", 6)),
                     ("scope", n.text(f"{b}/scope"))]))
                 parts += [self._certificate_of(f"{b}/channels/{label}", label, "h4") for label in channels]
                 continue
@@ -334,21 +358,21 @@ class _Page:
         if b is None or not isinstance(n.get(f"{b}/certificate/decay_rate_origin"), dict):
             return ""
         o = f"{b}/certificate/decay_rate_origin"
-        rows = [("certified decay rate of the car", n(f"{b}/certificate/decay_rate", "1/s", 6)),
-                ("set by the slowest pair", f"{n(f'{o}/eigenvalue/re', '1/s', 6)} +- {n(f'{o}/eigenvalue/im', 'rad/s', 6)}j "
-                                            f"({n(f'{o}/eigenvalue/im', 'Hz', 4)})"),
-                ("its motion", f"{n(f'{o}/dominant_share', '1', 6)} of its kinetic energy in {n.text(f'{o}/dominant_mode')}"),
+        rows = [("certified decay rate of the car", n(f"{b}/certificate/decay_rate", 6)),
+                ("set by the slowest pair", f"{n(f'{o}/eigenvalue/re', 6)} +- {n(f'{o}/eigenvalue/im', 6)}j "
+                                            f"({n(f'{o}/eigenvalue/im', 4, show='Hz')})"),
+                ("its motion", f"{n(f'{o}/dominant_share', 6)} of its kinetic energy in {n.text(f'{o}/dominant_mode')}"),
                 ("does the controller act on it", n.text(f"{o}/controller_acts_on_it", css=False)),
                 ("why", n.text(f"{o}/why"))]
         points = n.get(f"{o}/roll_damping_sensitivity/points") or []
-        prow = [[n(f"{o}/roll_damping_sensitivity/points/{i}/roll_damping", "1", 4),
-                 n(f"{o}/roll_damping_sensitivity/points/{i}/decay_rate", "1/s", 4),
+        prow = [[n(f"{o}/roll_damping_sensitivity/points/{i}/roll_damping", 4),
+                 n(f"{o}/roll_damping_sensitivity/points/{i}/decay_rate", 4),
                  n.text(f"{o}/roll_damping_sensitivity/points/{i}/slowest_mode"),
-                 n(f"{o}/roll_damping_sensitivity/points/{i}/slowest_share", "1", 5)] for i in range(len(points))]
+                 n(f"{o}/roll_damping_sensitivity/points/{i}/slowest_share", 5)] for i in range(len(points))]
         return (f"<h3>On the 12-module car ({escape(b.split('/', 1)[1])} design): what sets the certified decay rate</h3>"
                 + _pairs(rows)
                 + f"<p>How it moves with the assumed <code>vehicle.roll_damping</code> (the problem's: "
-                  f"{n(f'{o}/roll_damping', '1', 4)}): {n.text(f'{o}/roll_damping_sensitivity/what')}. A negative rate is "
+                  f"{n(f'{o}/roll_damping', 4)}): {n.text(f'{o}/roll_damping_sensitivity/what')}. A negative rate is "
                   "an unstable car.</p>"
                 + _table(["vehicle.roll_damping", "decay rate -max Re", "slowest mode", "its energy share"], prow))
 
@@ -365,7 +389,7 @@ class _Page:
                        + (", ".join(escape(a) for a in active) if active else "none")
                        + ". An active limit sets the tuned gains, hence every verdict of the tuned design"
                        + " and the export's ramp-rate limits")
-            rows.append([f"<code>limits.superconductor_ramp_rate</code> = {n('problem/limits/superconductor_ramp_rate', 'ampere_turns/s')}",
+            rows.append([f"<code>limits.superconductor_ramp_rate</code> = {n('problem/limits/superconductor_ramp_rate')}",
                          "unsourced assumption (no published ramp rate of a superconducting levitation, MRI or SMES magnet "
                          "found for it)", depends])
         b = self._judged_vehicle()
@@ -375,10 +399,10 @@ class _Page:
             unstable = [i for i, p in enumerate(points) if isinstance(p, dict) and p.get("decay_rate", 1.0) <= 0]
             depends = ("the car's certified decay rate (set by the roll pair, roughly proportional to it: see above)"
                        + ("; the car's stability itself: unstable at vehicle.roll_damping = "
-                          + ", ".join(n(f"{o}/roll_damping_sensitivity/points/{i}/roll_damping", "1", 4) for i in unstable)
+                          + ", ".join(n(f"{o}/roll_damping_sensitivity/points/{i}/roll_damping", 4) for i in unstable)
                           if unstable else "")
                        + "; the roll and sway responses of the lateral gust")
-            rows.append([f"<code>vehicle.roll_damping</code> = {n(f'{o}/roll_damping', '1', 4)}",
+            rows.append([f"<code>vehicle.roll_damping</code> = {n(f'{o}/roll_damping', 4)}",
                          "unsourced assumption (no published eddy-current damping of EMS magnets across their rails found "
                          "for it)", depends])
         if not rows:
@@ -390,24 +414,24 @@ class _Page:
         """One loop's certificate: decay rate with its exact verification, H-inf bounds, the robust and the largest box."""
         n = self.n
         rows = [("status", n.text(f"{b}/status", css=True)), ("certified", n.text(f"{b}/certified")),
-                ("certified decay rate", n(f"{b}/decay_rate", "1/s", 6)), ("spectral abscissa", n(f"{b}/spectral_abscissa", "1/s", 6)),
+                ("certified decay rate", n(f"{b}/decay_rate", 6)), ("spectral abscissa", n(f"{b}/spectral_abscissa", 6)),
                 ("verification", f"{n.text(f'{b}/verification/method')}, passed {n.text(f'{b}/verification/passed')}, "
-                                 f"margin {n(f'{b}/verification/margin', '1')}"),
-                ("solver", f"{n.text(f'{b}/solver/name')} {n.text(f'{b}/solver/status')} in {n(f'{b}/solver/time_s', 's', 3)}")]
-        for key, unit in (("gust_to_gap", "m/N"), ("guideway_to_coil", "A/m")):
-            if n.get(f"{b}/hinf/{key}") is not None:
-                rows.append((f"H-inf {key.replace('_', ' ')}", f"bound {n(f'{b}/hinf/{key}/bound', unit)}, "
-                                                               f"exact {n(f'{b}/hinf/{key}/exact', unit)}"))
+                                 f"margin {n(f'{b}/verification/margin')}"),
+                ("solver", f"{n.text(f'{b}/solver/name')} {n.text(f'{b}/solver/status')} in {n(f'{b}/solver/time_s', 3)}")]
+        for key in ("gust_to_gap", "guideway_to_coil"):
+            if n.get(f"{b}/hinf/{key}") is not None:  # gains from an input to an output: in SI, not as a controller's Kf
+                rows.append((f"H-inf {key.replace('_', ' ')}", f"bound {n(f'{b}/hinf/{key}/bound', show='si')}, "
+                                                               f"exact {n(f'{b}/hinf/{key}/exact', show='si')}"))
         if isinstance(n.get(f"{b}/robust"), dict):
             r = f"{b}/robust"
             rows.append(("robust decay rate over the box", f"{n.text(f'{r}/status', css=True)}, "
-                         f"{n(f'{r}/decay_rate', '1/s', 6)} on {n(f'{r}/n_vertices', '1')} vertices"))
+                         f"{n(f'{r}/decay_rate', 6)} on {n(f'{r}/n_vertices')} vertices"))
             rows.append(("uncertainty box (factors)", self._box(f"{r}/box/factors")))
             lb = f"{r}/largest_box"
             if isinstance(n.get(lb), dict):
                 found = n.get(f"{lb}/scale") is not None and isinstance(n.get(f"{lb}/box/factors"), dict)
                 rows.append(("largest certifiable box", n.text(f"{lb}/status", css=True) + (
-                    f": scale {n(f'{lb}/scale', '1')} of the problem's box, factors {self._box(f'{lb}/box/factors')}" if found else "")))
+                    f": scale {n(f'{lb}/scale')} of the problem's box, factors {self._box(f'{lb}/box/factors')}" if found else "")))
         if n.get(f"{b}/failed"):
             rows.append(("failed", escape(", ".join(map(str, n.get(f"{b}/failed"))))))
         for key in ("scope", "reason"):
@@ -417,7 +441,7 @@ class _Page:
 
     def _box(self, path: str) -> str:
         factors = self.n.get(path) or {}
-        return "; ".join(f"{escape(k)} {self.n(f'{path}/{k}/0', '1')} to {self.n(f'{path}/{k}/1', '1')}"
+        return "; ".join(f"{escape(k)} {self.n(f'{path}/{k}/0')} to {self.n(f'{path}/{k}/1')}"
                          for k, v in factors.items() if isinstance(v, list) and len(v) == 2)
 
     def _generic(self, path: str, v) -> str:
@@ -446,21 +470,19 @@ class _Page:
             b = f"vehicle/{design}"
             sa = f"{b}/stability/spectral_abscissa" if isinstance(v.get("stability"), dict) else f"{b}/spectral_abscissa"
             rows = [("verdict", n.text(f"{b}/status", css=True)), ("form", n.text(f"{b}/form")),
-                    ("controller", n.text(f"{b}/structure")), ("states", n(f"{b}/states", "1")),
-                    ("spectral abscissa", n(sa, "rad/s", 6)),
-                    ("certificate", f"{n.text(f'{b}/certificate/status', css=True)}, decay rate {n(f'{b}/certificate/decay_rate', '1/s', 6)}")]
+                    ("controller", n.text(f"{b}/structure")), ("states", n(f"{b}/states")),
+                    ("spectral abscissa", n(sa, 6)),
+                    ("certificate", f"{n.text(f'{b}/certificate/status', css=True)}, decay rate {n(f'{b}/certificate/decay_rate', 6)}")]
             if v.get("lift"):
-                rows.append(("heave per unit gap shift", f"{n(f'{b}/lift/heave_per_gap', '1', 6)} (1/cos cant = {n(f'{b}/lift/expected_heave_per_gap', '1', 6)})"))
+                rows.append(("heave per unit gap shift", f"{n(f'{b}/lift/heave_per_gap', 6)} (1/cos cant = {n(f'{b}/lift/expected_heave_per_gap', 6)})"))
             rows += [("failure", n.text(f"{b}/failures/{i}")) for i in range(len(v.get("failures") or []))]
             parts.append(f"<h3>{escape(design)} gains</h3>" + _pairs(rows))
             motions = v.get("motions") or {}
             if motions:
                 mrows = []
-                units = (v.get("units") or {}).get("motions") or {}
                 for scen, m in motions.items():
-                    # Each motion in its unit from the vehicle's units map: angles (rad) in degrees, the rest lengths.
-                    cells = [f"{escape(k)} {n(f'{b}/motions/{scen}/{k}/peak', 'deg' if units.get(k, 'rad' if k in ANGLES else 'm') == 'rad' else 'length')} at "
-                             f"{n(f'{b}/motions/{scen}/{k}/time', 's')}" for k in m if isinstance(m[k], dict) and "peak" in m[k]]
+                    cells = [f"{escape(k)} {n(f'{b}/motions/{scen}/{k}/peak')} at "
+                             f"{n(f'{b}/motions/{scen}/{k}/time')}" for k in m if isinstance(m[k], dict) and "peak" in m[k]]
                     if not cells:
                         continue
                     mrows.append([escape(scen), "; ".join(cells)])
@@ -470,7 +492,7 @@ class _Page:
             parts.append(self._vehicle_modes(b, v) + self._vehicle_limits(b, v))
             nl = v.get("nonlinear") or {}
             if nl:
-                nrows = [[escape(scen), n(f"{b}/nonlinear/{scen}/min_gap", "length"), n(f"{b}/nonlinear/{scen}/peak_coil_current", "ampere_turns"),
+                nrows = [[escape(scen), n(f"{b}/nonlinear/{scen}/min_gap"), n(f"{b}/nonlinear/{scen}/peak_coil_current"),
                           n.text(f"{b}/nonlinear/{scen}/saturated"), n.text(f"{b}/nonlinear/{scen}/passed", css=True),
                           escape(r.get("failure") or "")] for scen, r in nl.items()]
                 parts.append("<h4>One module on the nonlinear magnet</h4>"
@@ -479,11 +501,11 @@ class _Page:
             ride = (v.get("ride") or {}).get("module")
             if ride:
                 r = f"{b}/ride/module"
-                parts.append(f"<h4>Ride quality at {n(f'{r}/speed', 'km/h')} (module)</h4>" + _pairs([
-                    ("RMS gap error", f"{n(f'{r}/exact/rms_gap_error', 'length')} (Monte Carlo {n(f'{r}/monte_carlo/rms_gap_error', 'length')})"),
-                    ("RMS coil current", f"{n(f'{r}/exact/rms_coil_current', 'ampere_turns')} (Monte Carlo {n(f'{r}/monte_carlo/rms_coil_current', 'ampere_turns')})"),
-                    ("RMS acceleration", n(f"{r}/exact/rms_acceleration", "m/s^2")),
-                    ("Wk-weighted RMS acceleration", f"{n(f'{r}/exact/weighted_rms_acceleration', 'm/s^2')}: {n.text(f'{r}/comfort/reaction')} (ISO 2631-1)")]))
+                parts.append(f"<h4>Ride quality at {n(f'{r}/speed')} (module)</h4>" + _pairs([
+                    ("RMS gap error", f"{n(f'{r}/exact/rms_gap_error')} (Monte Carlo {n(f'{r}/monte_carlo/rms_gap_error')})"),
+                    ("RMS coil current", f"{n(f'{r}/exact/rms_coil_current')} (Monte Carlo {n(f'{r}/monte_carlo/rms_coil_current')})"),
+                    ("RMS acceleration", n(f"{r}/exact/rms_acceleration")),
+                    ("Wk-weighted RMS acceleration", f"{n(f'{r}/exact/weighted_rms_acceleration')}: {n.text(f'{r}/comfort/reaction')} (ISO 2631-1)")]))
         return "".join(parts) + self.figures("vehicle")
 
     def _nonlinear_vehicle(self, b: str, v: dict) -> str:
@@ -498,19 +520,19 @@ class _Page:
         rows = []
         for scen, r in runs.items():
             c = f"{b}/nonlinear_vehicle/scenarios/{scen}"
-            rows.append([escape(scen), n(f"{c}/worst_min_gap", "length"), n(f"{c}/worst_peak_gap_error", "length"),
-                         n(f"{c}/worst_peak_coil_current", "ampere_turns"), n.text(f"{c}/any_saturated"),
+            rows.append([escape(scen), n(f"{c}/worst_min_gap"), n(f"{c}/worst_peak_gap_error"),
+                         n(f"{c}/worst_peak_coil_current"), n.text(f"{c}/any_saturated"),
                          n.text(f"{c}/passed", css=True), escape(r.get("failure") or "")])
         agreement = []
         for scen in ((nv.get("small_signal") or {}).get("scenarios") or {}):
             c = f"{b}/nonlinear_vehicle/small_signal/scenarios/{scen}"
-            agreement.append(f"{escape(scen)} x {n(f'{c}/scale', '1')}: gap {n(f'{c}/gap_error', '1', 2)}, coil {n(f'{c}/coil', '1', 2)}")
+            agreement.append(f"{escape(scen)} x {n(f'{c}/scale')}: gap {n(f'{c}/gap_error', 2)}, coil {n(f'{c}/coil', 2)}")
         s = f"{b}/nonlinear_vehicle/small_signal"
         return ("<h4>The 12 modules on the nonlinear magnets (coupled rigid body, K I^2/z^2 at each module, coils clipped)</h4>"
                 + _table(["scenario", "smallest gap (worst module)", "peak |gap error|", "peak control coil", "saturated", "passed",
                           "failure"], rows)
                 + (f"<p>Agreement with the linear coupled loop on small inputs ({n.text(f'{s}/measure')}; tolerance "
-                   f"{n(f'{s}/tolerance', '1')}): " + "; ".join(agreement) + f", {n.text(f'{s}/agrees', css=True)}.</p>" if agreement else ""))
+                   f"{n(f'{s}/tolerance')}): " + "; ".join(agreement) + f", {n.text(f'{s}/agrees', css=True)}.</p>" if agreement else ""))
 
     def _structures(self) -> str:
         """Every design on the vehicle side by side: structure, stability, certificate, marginal modes, worst module, ride."""
@@ -529,19 +551,18 @@ class _Page:
                 if not hits:
                     return '<span class="na">n/a</span>'
                 i, c = max(hits, key=lambda ic: ic[1]["value"] / ic[1]["bound"] if ic[1]["bound"] else 0.0)
-                unit, digits = display_kind(c["unit"])
-                return f"{n(f'{b}/limits/{i}/value', unit, digits)} ({escape(c['name'].rsplit(', ', 2)[-2])}, {escape(c['name'].rsplit(', ', 1)[-1])})"
+                return f"{n.limit(f'{b}/limits/{i}/value')} ({escape(c['name'].rsplit(', ', 2)[-2])}, {escape(c['name'].rsplit(', ', 1)[-1])})"
             return cell
 
         rows = [row("verdict", lambda b, v: n.text(f"{b}/status", css=True)),
-                row("states", lambda b, v: n(f"{b}/states", "1")),
-                row("spectral abscissa", lambda b, v: n(f"{b}/stability/spectral_abscissa", "1/s", 5)),
-                row("certificate", lambda b, v: f"{n.text(f'{b}/certificate/status', css=True)}, {n(f'{b}/certificate/decay_rate', '1/s', 5)}"),
-                row("marginal (force-free) integrators", lambda b, v: n(f"{b}/stability/marginal_modes/count", "1")),
+                row("states", lambda b, v: n(f"{b}/states")),
+                row("spectral abscissa", lambda b, v: n(f"{b}/stability/spectral_abscissa", 5)),
+                row("certificate", lambda b, v: f"{n.text(f'{b}/certificate/status', css=True)}, {n(f'{b}/certificate/decay_rate', 5)}"),
+                row("marginal (force-free) integrators", lambda b, v: n(f"{b}/stability/marginal_modes/count")),
                 row("worst gap error, any scenario", worst("m")),
                 row("worst control coil, any scenario", worst("A")),
-                row("RMS gap error, heave in unison at speed", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/rms_gap_error", "length")),
-                row("Wk-weighted RMS acceleration", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/weighted_rms_acceleration", "m/s^2"))]
+                row("RMS gap error, heave in unison at speed", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/rms_gap_error")),
+                row("Wk-weighted RMS acceleration", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/weighted_rms_acceleration"))]
         return ("<h3>Controller structures side by side on the vehicle</h3><p>Decentralized: the worksheet's 12 identical module "
                 "loops. Modal: one loop per actuated rigid-body mode, allocated back to the modules. Each column is the full "
                 "coupled loop (the decentralized one on its quotient by the force-free integrators).</p>" + _table(head, rows))
@@ -552,21 +573,21 @@ class _Page:
         modes = (v.get("modes") or {}).get("modes") or []
         if not modes:
             return ""
-        rows = [[escape(m["name"]), n(f"{b}/modes/modes/{i}/mass_factor", "1", 4), n(f"{b}/modes/modes/{i}/stiffness_factor", "1", 4),
-                 n(f"{b}/modes/modes/{i}/states", "1"), n(f"{b}/modes/modes/{i}/spectral_abscissa", "rad/s", 6),
-                 n(f"{b}/modes/modes/{i}/frequency_hz", "Hz", 4)] for i, m in enumerate(modes)]
+        rows = [[escape(m["name"]), n(f"{b}/modes/modes/{i}/mass_factor", 4), n(f"{b}/modes/modes/{i}/stiffness_factor", 4),
+                 n(f"{b}/modes/modes/{i}/states"), n(f"{b}/modes/modes/{i}/spectral_abscissa", 6),
+                 n(f"{b}/modes/modes/{i}/frequency_hz", 4)] for i, m in enumerate(modes)]
         ff = f"{b}/modes/force_free/copies"
         drift = ""
         wander = ((v.get("stability") or {}).get("marginal_modes") or {}).get("wander_at_speed")
         if wander and wander.get("bounded"):
             worst = int(max(range(len(wander["rms_force_free_sc_ampere_turns"])), key=lambda i: wander["rms_force_free_sc_ampere_turns"][i]))
             w = f"{b}/stability/marginal_modes/wander_at_speed"
-            drift = (f" On the rough guideway at {n(f'{w}/speed', 'km/h')} they wander with a finite RMS (every module meets the same "
-                     f"rail height at low frequency): up to {n(f'{w}/rms_force_free_sc_ampere_turns/{worst}', 'ampere_turns')} of "
+            drift = (f" On the rough guideway at {n(f'{w}/speed')} they wander with a finite RMS (every module meets the same "
+                     f"rail height at low frequency): up to {n(f'{w}/rms_force_free_sc_ampere_turns/{worst}')} of "
                      f"superconducting ampere-turns at module {worst + 1}.")
         elif wander:
             drift = " On the rough guideway at speed they drift without bound."
-        free = (f"<p>Plus {n(ff, '1')} copies of the bare controller on the force-free module combinations "
+        free = (f"<p>Plus {n(ff)} copies of the bare controller on the force-free module combinations "
                 f"(each with an integrator at 0: the marginal modes).{drift}</p>") if n.get(ff) else (
                 "<p>No controller on the force-free module combinations (modal controller): no marginal mode, nothing to drift.</p>")
         return ("<h4>Modal loops (exact: the coupled loop's eigenvalues are their union)</h4>"
@@ -580,17 +601,16 @@ class _Page:
             return ""
         rows, classes = [], []
         for i, c in enumerate(limits):
-            kind, digits = display_kind(c["unit"])
-            rows.append([escape(c["name"]), n(f"{b}/limits/{i}/value", kind, digits), n(f"{b}/limits/{i}/bound", kind, digits),
-                         n(f"{b}/limits/{i}/time", "s", 4), n.text(f"{b}/limits/{i}/satisfied", css=True),
+            rows.append([escape(c["name"]), n.limit(f"{b}/limits/{i}/value"), n.limit(f"{b}/limits/{i}/bound"),
+                         n(f"{b}/limits/{i}/time", 4), n.text(f"{b}/limits/{i}/satisfied", css=True),
                          n.text(f"{b}/limits/{i}/delay_model")])
             classes.append("" if c.get("satisfied") else "violated")
         per = []
         for scen, m in (v.get("motions") or {}).items():
             pm = m.get("per_module") if isinstance(m, dict) else None
             if pm:
-                gaps = ", ".join(n(f"{b}/motions/{scen}/per_module/gap_error/{i}/peak", "length") for i in range(len(pm["gap_error"])))
-                coils = ", ".join(n(f"{b}/motions/{scen}/per_module/coil/{i}/peak", "ampere_turns") for i in range(len(pm["coil"])))
+                gaps = ", ".join(n(f"{b}/motions/{scen}/per_module/gap_error/{i}/peak") for i in range(len(pm["gap_error"])))
+                coils = ", ".join(n(f"{b}/motions/{scen}/per_module/coil/{i}/peak") for i in range(len(pm["coil"])))
                 per.append([escape(scen), gaps, coils])
         return ("<h4>Limits at every module (worst module shown; value <= bound, no tolerance)</h4>"
                 + _table(["limit", "value", "bound", "at", "satisfied", "delay model"], rows, classes)
@@ -600,30 +620,31 @@ class _Page:
         n = self.n
         if not n.get("problem/has_sweep"):
             return self.stage_note("sweep") + "<p>This problem has no <code>[sweep]</code> table.</p>"
-        rows = [("status", n.text("sweep/status", css=True)), ("points", n("sweep/points", "1")), ("computed", n("sweep/computed", "1")),
-                ("resumed", n("sweep/skipped", "1")), ("time", n("sweep/seconds", "s", 3))]
+        rows = [("status", n.text("sweep/status", css=True)), ("points", n("sweep/points")), ("computed", n("sweep/computed")),
+                ("resumed", n("sweep/skipped")), ("time", n("sweep/seconds", 3))]
         for i, axis in enumerate(n.get("sweep/grid/axes") or []):
-            rows.append((f"axis {i + 1}: {axis['key']}", f"{n(f'sweep/grid/axes/{i}/points', '1')} points from "
-                         f"{self._axis(i, 'from', axis)} to {self._axis(i, 'to', axis)}"))
+            rows.append((f"axis {i + 1}: {axis['key']}", f"{n(f'sweep/grid/axes/{i}/points')} points from "
+                         f"{n.limit(f'sweep/grid/axes/{i}/from')} to {n.limit(f'sweep/grid/axes/{i}/to')}"))
         for k in (n.get("sweep/status_counts") or {}):
-            rows.append((f"points {k}", n(f"sweep/status_counts/{k}", "1")))
+            rows.append((f"points {k}", n(f"sweep/status_counts/{k}")))
         return self.stage_note("sweep") + _pairs(rows) + self.figures("sweep")
 
     def export(self) -> str:
         n = self.n
         if n.get("export") is None:
             return self.stage_note("export") + "<p>Without a <code>[controller]</code> table the run makes no digital controller.</p>"
-        fields = [("Ms", "Ms", "1"), ("phase margin", "phase_margin", "deg"), ("delay margin", "delay_margin", "ms"),
-                  ("lower gain margin", "gain_margin_lower", "1"), ("upper gain margin", "gain_margin_upper", "1")]
+        fields = [("Ms", "Ms", None), ("phase margin", "phase_margin", None), ("delay margin", "delay_margin", "ms"),
+                  ("lower gain margin", "gain_margin_lower", None), ("upper gain margin", "gain_margin_upper", None)]
         margins = _table(["nominal plant", "continuous (the same gains)", "digital (the C's law, Tustin pre-warped)"],
-                         [[label, n(f"export/continuous/{key}", kind), n(f"export/discrete/{key}", kind)] for label, key, kind in fields]
-                         + [["largest |eigenvalue|", "", n("export/spectral_radius", "1", 7)]])
+                         [[label, n(f"export/continuous/{key}", show=show), n(f"export/discrete/{key}", show=show)]
+                          for label, key, show in fields]
+                         + [["largest |eigenvalue|", "", n("export/spectral_radius", 7)]])
         channels = list(n.get("export/channels") or {})
         if channels:  # a modal controller: the table above is the lead channel's; every channel at its own plant here
             margins += _table(["channel (its nominal plant)", "Ms continuous | digital", "phase margin continuous | digital", "largest |eigenvalue|"],
-                              [[escape(c)] + [f"{n(f'export/channels/{c}/continuous/{key}', kind)} | {n(f'export/channels/{c}/discrete/{key}', kind)}"
-                                              for key, kind in (("Ms", "1"), ("phase_margin", "deg"))]
-                               + [n(f"export/channels/{c}/spectral_radius", "1", 7)] for c in channels])
+                              [[escape(c)] + [f"{n(f'export/channels/{c}/continuous/{key}')} | {n(f'export/channels/{c}/discrete/{key}')}"
+                                              for key in ("Ms", "phase_margin")]
+                               + [n(f"export/channels/{c}/spectral_radius", 7)] for c in channels])
         labels = list(n.get("export/designs") or {})
         names = list(dict.fromkeys(r["name"] for k in labels for r in n.get(f"export/designs/{k}/limits") or []))
         rows, classes = [], []
@@ -635,27 +656,26 @@ class _Page:
                     cells.append('<span class="na">-</span>')
                     continue
                 base = f"export/designs/{k}/limits/{found[0]}"
-                kind, digits = display_kind(n.get(f"{base}/unit"))
-                cells.append(n(f"{base}/value", kind, digits) + ("" if n.get(f"{base}/satisfied") else ' <span class="failed">not met</span>'))
+                cells.append(n.limit(f"{base}/value") + ("" if n.get(f"{base}/satisfied") else ' <span class="failed">not met</span>'))
                 bad = bad or not n.get(f"{base}/satisfied")
             rows.append(cells)
             classes.append("violated" if bad else "")
         designs = _table(["limit (worst model of the set)"] + [escape(k) for k in labels], rows, classes)
         h, t = "export/host", "export/target"
-        proofs = [("sample rate", n("export/sample_rate_hz", "1") + " Hz, computation delay " + n("export/computation_delay", "1") + " sample(s)"),
-                  ("host (cc, double)", f"{n.text(f'{h}/status', css=True)}: max relative error {n(f'{h}/max_relative_error', '1')} "
-                                        f"(tolerance {n(f'{h}/tolerance', '1')})"),
-                  ("host (cc, float)", f"max relative error {n(f'{h}/float_max_relative_error', '1')} (bound {n(f'{h}/float_bound', '1')})"),
-                  ("Cortex-M4F under QEMU", f"{n.text(f'{t}/status', css=True)}: max {n(f'{t}/max_ulp', '1')} ULP from Python's float32 "
-                                            f"(bound {n(f'{t}/ulp_bound', '1')}), {n(f'{t}/steps', '1')} steps"),
-                  ("step size", f"flash {n(f'{t}/flash', 'bytes')}, static RAM {n(f'{t}/ram', 'bytes')}, stack {n(f'{t}/stack', 'bytes')}"),
-                  ("flops per step", n("export/flops/total", "1")),
-                  *[(f"inter-sample check ({k})", f"fine run equals the discrete model to {n(f'export/inter_sample/{k}/sample_mismatch', '1', 2)} "
-                                                  f"(tolerance {n(f'export/inter_sample/{k}/tolerance', '1')}); gap beyond its largest sample "
-                                                  f"by {n(f'export/inter_sample/{k}/gap_excess', '1', 2)} (relative)")
+        proofs = [("sample rate", n("export/sample_rate_hz") + ", computation delay " + n("export/computation_delay") + " sample(s)"),
+                  ("host (cc, double)", f"{n.text(f'{h}/status', css=True)}: max relative error {n(f'{h}/max_relative_error')} "
+                                        f"(tolerance {n(f'{h}/tolerance')})"),
+                  ("host (cc, float)", f"max relative error {n(f'{h}/float_max_relative_error')} (bound {n(f'{h}/float_bound')})"),
+                  ("Cortex-M4F under QEMU", f"{n.text(f'{t}/status', css=True)}: max {n(f'{t}/max_ulp')} from Python's float32 "
+                                            f"(bound {n(f'{t}/ulp_bound')}), {n(f'{t}/steps')} steps"),
+                  ("step size", f"flash {n(f'{t}/flash')}, static RAM {n(f'{t}/ram')}, stack {n(f'{t}/stack')}"),
+                  ("flops per step", n("export/flops/total")),
+                  *[(f"inter-sample check ({k})", f"fine run equals the discrete model to {n(f'export/inter_sample/{k}/sample_mismatch', 2)} "
+                                                  f"(tolerance {n(f'export/inter_sample/{k}/tolerance')}); gap beyond its largest sample "
+                                                  f"by {n(f'export/inter_sample/{k}/gap_excess', 2)} (relative)")
                     for k in (n.get("export/inter_sample") or {})],
                   ("lowest sample rate meeting every limit", "; ".join(
-                      f"{who}: " + (f"{n(f'export/sweep/{key}', '1', 6)} Hz" if n.get(f"export/sweep/{key}") else "none in the sweep")
+                      f"{who}: " + (n(f"export/sweep/{key}", 6) if n.get(f"export/sweep/{key}") else "none in the sweep")
                       for who, key in (("every model", "lowest_rate_meeting_limits_hz"), ("nominal plant", "lowest_rate_meeting_limits_nominal_hz"))))]
         notes = "".join(f"<li>{escape(m)}</li>" for m in n.get("export/messages") or [])
         return (self.stage_note("export") + f"<p>The C is the <b>{n.text('export/exported')}</b> design.</p>" + margins
@@ -682,10 +702,10 @@ class _Page:
                 if n.get(f"{b}/min_gap"):
                     mg = n.get(f"{b}/min_gap")
                     m = min(range(len(mg)), key=lambda i: mg[i])
-                    smallest = f"{n(f'{b}/min_gap/{m}', 'length')} (module {m + 1})"
-                rows.append([escape(scen), escape(model), f"{n(f'{b}/peak_coil_current/{worst}', 'ampere_turns')} (module {worst + 1})",
-                             n.text(f"{b}/saturated"), f"{n(f'{b}/peak_gap_error/{g}', 'length')} (module {g + 1})",
-                             f"{n(f'{b}/peak_sc_ramp_rate/{r}', 'ampere_turns/s')} (module {r + 1})", smallest or '<span class="na">-</span>'])
+                    smallest = f"{n(f'{b}/min_gap/{m}')} (module {m + 1})"
+                rows.append([escape(scen), escape(model), f"{n(f'{b}/peak_coil_current/{worst}')} (module {worst + 1})",
+                             n.text(f"{b}/saturated"), f"{n(f'{b}/peak_gap_error/{g}')} (module {g + 1})",
+                             f"{n(f'{b}/peak_sc_ramp_rate/{r}')} (module {r + 1})", smallest or '<span class="na">-</span>'])
         return ("<h3>The exported law on the 12-module car</h3>"
                 f"<p>The physical scenarios on the linear sampled-data car and on the 12 nonlinear magnets, the law in the loop "
                 f"(delay: {escape(n.get('export/car/delay_model') or '')}). Worst module of each; every module's peaks are in "
@@ -703,10 +723,10 @@ class _Page:
         for channel, its in per_channel.items():
             for i, it in enumerate(its):
                 b = f"{base}/iterations/{channel}/{i}" if channel else f"{base}/iterations/{i}"
-                held = "; ".join(f"{escape(name)} {n(f'{b}/nlp_bounds/{name}/nlp_bound', *display_kind(nb['unit']))} "
-                                 f"(x{n(f'{b}/nlp_bounds/{name}/factor', '1', 6)})" for name, nb in (it.get("nlp_bounds") or {}).items())
-                rows.append([escape(channel or "-"), n(f"{b}/iteration", "1"), n.text(f"{b}/tuner_status", css=True), held or "the limits",
-                             escape(it.get("worst_limit") or "-"), n(f"{b}/worst_margin_to_bound", "1", 3),
+                held = "; ".join(f"{escape(name)} {n.limit(f'{b}/nlp_bounds/{name}/nlp_bound')} "
+                                 f"(x{n(f'{b}/nlp_bounds/{name}/factor', 6)})" for name in (it.get("nlp_bounds") or {}))
+                rows.append([escape(channel or "-"), n(f"{b}/iteration"), n.text(f"{b}/tuner_status", css=True), held or "the limits",
+                             escape(it.get("worst_limit") or "-"), n(f"{b}/worst_margin_to_bound", 3),
                              escape(", ".join(it.get("missed") or []) or "none")])
         return ("<h3>Tuned against the sampled loop</h3>"
                 f"<p>Status {n.text(f'{base}/status', css=True)}: every limit met on the sampled loop, exactly: "
@@ -714,10 +734,6 @@ class _Page:
                 "missed a limit on the sampled loop, that limit's bound is tightened by how optimistic the NLP was and the NLP "
                 "re-solved warm. Margin to bound: relative, negative past it.</p>"
                 + _table(["channel", "solve", "NLP", "bounds the NLP held", "worst sampled limit", "margin to bound", "missed"], rows))
-
-    def _axis(self, i: int, end: str, axis: dict) -> str:
-        kind, digits = display_kind(axis["unit"])  # the axis's SI unit decides how it is shown, never its key
-        return self.n(f"sweep/grid/axes/{i}/{end}", kind, digits)
 
     def files(self) -> str:
         items = [("report.html", "this page (figures inline)"), ("summary.json", "every number above, SI, with a units map"),

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import units as U
 from ..results import RATE
+from .field_units import OBJECTIVE_UNITS
 from .figures import plt, save
 
 #: (column, title, SI unit) of each heatmap.
@@ -34,8 +35,6 @@ def _display(problem, key: str):
     return None, lambda v: np.asarray(v)
 
 
-#: SI unit of each tune.objective's value (tuned_objective).
-OBJECTIVE_UNITS = {"peak_gap_gust": "m", "peak_coil_combined": "A", "ise_gust": "m^2 s", "max_decay_rate": RATE}
 _NOT_TUNED = ("off", "tuner_unavailable")
 NO_DESIGN = "no_feasible_design_found"  # TuneStatus.NO_FEASIBLE_DESIGN_FOUND: a local verdict, never "infeasible"
 
