@@ -253,17 +253,18 @@ class _Page:
             a, t = f"analytic/scenarios/{name}", f"tune/nominal/scenarios/{name}"
             peaks.append([name, n(f"{a}/peak_gap_error"), n(f"{t}/peak_gap_error"),
                           n(f"{a}/peak_coil_current"), n(f"{t}/peak_coil_current")])
-        return (self.stage_note("tune") + self._modal_lead() + table + "<h3>Peaks on the nominal plant (exact responses)</h3>"
+        return (self.stage_note("tune") + self._channels_lead() + table + "<h3>Peaks on the nominal plant (exact responses)</h3>"
                 + _table(["scenario", "gap error, closed form", "gap error, tuned", "coil, closed form", "coil, tuned"], peaks)
-                + self._modal_channels())
+                + self._channel_table())
 
-    def _modal_lead(self) -> str:
-        if self.n.get("tune/structure") != "modal":
+    def _channels_lead(self) -> str:
+        """Which channel the tuned column is, when the tuned controller has channels."""
+        if not self.n.get("tune/channels"):
             return ""
         return (f"<p>Modal controller (controller.structure = \"modal\"): the tuned column is the "
                 f"{self.n.text('tune/gains_channel')} channel; every channel is in the table below.</p>")
 
-    def _modal_channels(self) -> str:
+    def _channel_table(self) -> str:
         """One row per channel of a modal controller: its mode's factor, its gains, its tuning and its active limits."""
         n = self.n
         channels = n.get("tune/channels") or {}
@@ -443,18 +444,6 @@ class _Page:
         factors = self.n.get(path) or {}
         return "; ".join(f"{escape(k)} {self.n(f'{path}/{k}/0')} to {self.n(f'{path}/{k}/1')}"
                          for k, v in factors.items() if isinstance(v, list) and len(v) == 2)
-
-    def _generic(self, path: str, v) -> str:
-        """A value of a structure this page does not know field by field: SI numbers as stored."""
-        if isinstance(v, dict):
-            return "; ".join(f"{escape(k)} {self._generic(f'{path}/{k}', x)}" for k, x in v.items())
-        if isinstance(v, list):
-            if len(v) > 8:
-                return f"{len(v)} entries (see summary.json)"
-            return ", ".join(self._generic(f"{path}/{i}", x) for i, x in enumerate(v))
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            return self.n(path, "1", 4)
-        return self.n.text(path)
 
     def responses(self) -> str:
         return (self.stage_note("analytic") + self.figures("analytic") + self.figures("tune"))
