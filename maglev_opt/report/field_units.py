@@ -239,8 +239,8 @@ def _key_units() -> dict[str, str]:
     return {row["key"]: row["unit"] for row in schema_reference()}
 
 
-def value_at(summary: dict, path: str):
-    """The value at ``path`` ("a/b/0/c"), None where the path leads nowhere."""
+def value_at(summary: dict, path: str, default=None):
+    """The value at ``path`` ("a/b/0/c"), ``default`` where the path leads nowhere (a key that is not there)."""
     node = summary
     for part in path.split("/"):
         if isinstance(node, list) and part.isdigit() and int(part) < len(node):
@@ -248,8 +248,14 @@ def value_at(summary: dict, path: str):
         elif isinstance(node, dict) and part in node:
             node = node[part]
         else:
-            return None
+            return default
     return node
+
+
+@functools.lru_cache(maxsize=4096)  # a page asks for each of its ~1500 paths two or three times
+def _rule(path: str) -> FieldUnit | None:
+    parts = path.split("/")
+    return next((r for r in FIELDS if r.matches(parts)), None)
 
 
 class SummaryUnits:
@@ -261,8 +267,7 @@ class SummaryUnits:
     @staticmethod
     def rule(path: str) -> FieldUnit | None:
         """The first row of :data:`FIELDS` matching ``path``, None for a field the table does not know."""
-        parts = path.split("/")
-        return next((r for r in FIELDS if r.matches(parts)), None)
+        return _rule(path)
 
     def unit(self, path: str) -> str | None:
         """The SI unit of the number at ``path`` ("1" for a pure number), None where nothing declares it."""
