@@ -157,7 +157,7 @@ def test_html_has_every_section_and_figure_inline(fast_run):
 def _si_of_text(tag: dict) -> float:
     number = float(tag["text"].split()[0])
     unit, si = tag["data-unit"], tag["data-si"]
-    if unit == "Hz":  # cycles per second, stored in rad/s
+    if unit == "Hz" and si == "rad/s":  # cycles per second, stored in rad/s (a field stored in Hz is shown as it is)
         return number * 2 * math.pi
     return number if not unit else Q_(number, unit).to(si or "dimensionless").magnitude
 
