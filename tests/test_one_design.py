@@ -56,7 +56,7 @@ def tuned(request):
     """(overrides, the tuning every sub-command gets): tuned once, here."""
     path, overrides = STRUCTURES[request.param]
     overrides = overrides + QUICK
-    result = tune_job.tune_controller(load_problem(path, overrides))
+    result = tune_job.tune_controller(load_problem(path, overrides), check_closed_forms=True)
     assert result.ok, result.status
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(tune_job, "tune_controller", lambda problem, **kw: result)

@@ -57,8 +57,7 @@ class TuneStudy:
                 out["channels"][name]["gains"] = r.gains.to_dict(omega_ol)
         if out["gains"] is not None:
             out["gains"] = out["channels"][out["gains_channel"]]["gains"]
-        for name, gains in (self.channel_closed_forms or {}).items():
-            out["channels"][name]["analytic"] = gains.to_dict(omega_ol)
+        for name in self.channel_closed_forms or {}:  # each channel's closed form is in the result's own contract
             out["channels"][name]["analytic_check"] = [c.to_dict() for c in self.channel_checks[name]]
         return out
 
@@ -234,6 +233,13 @@ class ControllerTuneResult:
         out["solver"] = dict(out["solver"], solve_time_s=sum(r.solver.get("solve_time_s", 0.0) for r in self.results),
                              channels={ch.name: r.solver for ch, r in zip(self.channels, self.results)})
         out["channels"] = {ch.name: dict(r.to_dict(), channel=ch.to_dict()) for ch, r in zip(self.channels, self.results)}
+        if self.problem is not None:
+            # Each channel's closed form at its own plant: what --design analytic is for this controller. (A channel's
+            # tuner centres tune.gain_range on the module loop's closed form: that stays under gain_range_reference.)
+            omega_ol = (out.get("analytic") or {}).get("omega_ol")
+            for name, gains in channel_closed_forms(self.problem, self.controller).items():
+                entry = out["channels"][name]
+                entry["gain_range_reference"], entry["analytic"] = entry.get("analytic"), gains.to_dict(omega_ol)
         return out
 
 

@@ -39,9 +39,11 @@ def test_bad_vehicle_keys_exit_2(capsys):
 
 
 def test_unstable_vehicle_exits_1_with_everything_printed(capsys):
-    """The worksheet problem with the worksheet's inertia (slip 6 kept) and the closed form: unstable in pitch, exit 1, JSON still out."""
+    """The worksheet problem with the worksheet's inertia (slip 6 kept) and the module loop's closed form on every module (the
+    decentralized controller): unstable in pitch, exit 1, JSON still out."""
     worksheet = str(ROOT / "problems" / "worksheet.toml")
-    inertia = ["--set", 'vehicle.pitch_inertia="882500 slug*ft**2"', "--set", 'vehicle.yaw_inertia="882500 slug*ft**2"']
+    inertia = ["--set", 'vehicle.pitch_inertia="882500 slug*ft**2"', "--set", 'vehicle.yaw_inertia="882500 slug*ft**2"',
+               "--set", 'controller.structure="decentralized"']
     assert main(["vehicle", worksheet, "--json", *inertia, "--set", "ride.monte_carlo_runs=20", "--set", 'ride.monte_carlo_duration="1 s"']) == 1
     captured = capsys.readouterr()
     result = json.loads(captured.out)
