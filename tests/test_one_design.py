@@ -4,8 +4,9 @@
 ``vehicle`` and ``export`` resolve ``--design`` through :func:`~maglev_opt.jobs.designs.resolve_design`. The test runs
 every sub-command on the worksheet's modal controller (four channels) and on problems/closed_form.toml's decentralized
 one (the module loop; the worksheet's own decentralized tuning finds no feasible design) and compares the gains each
-prints. The tuning runs once per structure (a module fixture) and is handed to every
-sub-command in place of a fresh one: it is deterministic, so a fresh tuning is the same design, only slower.
+prints. Every sub-command tunes for itself, in closed-form mode (``tune.closed_form``: each channel's NLP poses the
+worksheet's spec; a verified design in a second, and for the modal controller not the same gains as
+``--design analytic``, the closed form at each channel's plant).
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ from problems import ROOT, WORKSHEET
 
 pytestmark = pytest.mark.slow
 
-#: Fewer starts and short responses: the gains, not the figures, are under test.
-QUICK = ["tune.starts=1", 'vehicle.horizon="0.1 s"']
+#: Closed-form tunings and short responses: the gains, not the figures, are under test.
+QUICK = ["tune.closed_form=true", 'vehicle.horizon="0.1 s"']
 #: structure -> (problem file, overrides)
 STRUCTURES = {"modal": (WORKSHEET, []), "decentralized": (ROOT / "problems" / "closed_form.toml", [])}
 
@@ -53,14 +54,12 @@ def _rows(gains: dict, names: tuple[str, ...]) -> list[list[float]]:
 
 @pytest.fixture(scope="module", params=list(STRUCTURES))
 def tuned(request):
-    """(overrides, the tuning every sub-command gets): tuned once, here."""
+    """(problem file, overrides, the tuning as the library gives it)."""
     path, overrides = STRUCTURES[request.param]
     overrides = overrides + QUICK
-    result = tune_job.tune_controller(load_problem(path, overrides), check_closed_forms=True)
+    result = tune_job.tune_controller(load_problem(path, overrides))
     assert result.ok, result.status
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(tune_job, "tune_controller", lambda problem, **kw: result)
-        yield path, overrides, result
+    return path, overrides, result
 
 
 def test_tuned_is_one_design_in_every_sub_command(tuned, tmp_path):
@@ -89,6 +88,8 @@ def test_tuned_is_one_design_in_every_sub_command(tuned, tmp_path):
     tuned_run = summary["tune"]
     assert _rows({n: c["gains"] for n, c in tuned_run["channels"].items()} if len(names) > 1 else tuned_run["gains"], names) == expected
     assert resolve_design(problem, "tuned").gains == result.design.gains
+    if len(names) > 1:  # a tuned design that is not the analytic one: the comparison tells the two apart
+        assert result.design.gains != resolve_design(problem, "analytic").gains
 
 
 @pytest.mark.parametrize("structure", list(STRUCTURES))
