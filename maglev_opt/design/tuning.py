@@ -124,13 +124,16 @@ def tightened_factor(nlp: float, value: float, bound: float, sense: str, current
 class Tuner:
     """Builds the NLP once for a problem's loop structure, model set, scenarios and limits; solves it many times."""
 
-    def __init__(self, problem, *, closed_form: bool | None = None, vehicle_modes: tuple = (), channel=None):
+    def __init__(self, problem, *, closed_form: bool | None = None, vehicle_modes: tuple = (), channel=None, model=None):
+        # ``model``: the loop model to pose the NLP on instead of the problem's (the export's loop with the sampling
+        # delay, LoopModel.with_sampling); everything else is the problem's.
         self.problem = problem
         self.spec = problem.section("tune")
         self.limits = problem.section("constraints")
         self.closed_form = self.spec.closed_form if closed_form is None else closed_form
         # The closed form assumes the ideal loop; closed-form mode poses and checks the spec there.
-        self.model = loop_model(problem).ideal if self.closed_form else loop_model(problem)
+        base = loop_model(problem) if model is None else model
+        self.model = base.ideal if self.closed_form else base
         if not self.closed_form:
             _require_bounded(problem, self.limits, self.model)
         self.scenarios = worksheet_scenarios(problem)

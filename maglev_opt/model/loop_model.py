@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from ..problem import Problem
@@ -39,6 +40,10 @@ class LoopModel:
     loop_parameters: tuple[float, float, float]
     corrections: tuple[str, ...]
     notes: tuple[str, ...]
+    #: The zero-order hold and the computation delay of a digital controller, (c + 1/2) T [s], already in the loop's
+    #: delay (``loop_parameters[2]`` includes it): the continuous loop that stands for the sampled one (the tuner's
+    #: model of it, :meth:`with_sampling`). 0 for the problem's own loop, the only one the sampled loop discretizes.
+    sampling_delay: float = 0.0
 
     def closed_loop(self, gains, plant: OperatingPoint | None = None) -> StateSpace:
         return evaluate(self.structure, list(gains), (plant or self.plant).parameters, list(self.loop_parameters))
@@ -49,14 +54,12 @@ class LoopModel:
     @property
     def without_delay(self) -> LoopModel:
         """The same loop with its delay removed: times the exact e^{-sT} it is the loop with the true delay."""
-        return LoopModel(replace(self.structure, pade_order=0, pade_sections=1), self.plant, self.loop_parameters,
-                         self.corrections, self.notes)
+        return replace(self, structure=replace(self.structure, pade_order=0, pade_sections=1))
 
     def with_delay_sections(self, sections: int, order: int | None = None) -> LoopModel:
         """The delay as ``sections`` Pade approximants (of ``order``, default the problem's) of delay/sections in
         cascade: more sections and a higher order converge to the exact delay."""
-        structure = replace(self.structure, pade_sections=sections, pade_order=order or self.structure.pade_order)
-        return LoopModel(structure, self.plant, self.loop_parameters, self.corrections, self.notes)
+        return replace(self, structure=replace(self.structure, pade_sections=sections, pade_order=order or self.structure.pade_order))
 
     @property
     def delay(self) -> float:
@@ -66,8 +69,26 @@ class LoopModel:
     def ideal(self) -> LoopModel:
         """The same plant with coil, sensor and delay dynamics removed (the closed form's assumption)."""
         s = self.structure
-        return LoopModel(LoopStructure(stiffness_on_gap=s.stiffness_on_gap, disturbance_over_D=s.disturbance_over_D),
-                         self.plant, (0.0, 0.0, 0.0), self.corrections, self.notes)
+        return replace(self, structure=LoopStructure(stiffness_on_gap=s.stiffness_on_gap, disturbance_over_D=s.disturbance_over_D),
+                       loop_parameters=(0.0, 0.0, 0.0), sampling_delay=0.0)
+
+    def with_sampling(self, period: float, computation_delay: int, pade_order: int) -> LoopModel:
+        """The continuous loop that stands for the loop sampled every ``period`` s: the zero-order hold and
+        ``computation_delay`` whole samples added to the loop's delay, (c + 1/2) T in all.
+
+        Below the Nyquist frequency a zero-order hold is a delay of T/2 (its gain is sinc(wT/2), 1 - 1e-4 at the
+        crossover at 4 kHz). The delay takes the structure's Pade order, or ``pade_order`` (the problem's
+        ``loop.pade_order``) when the loop had no delay. The result records the addition as :attr:`sampling_delay`;
+        the sampled loop itself is discretized from the problem's own loop, which holds the hold exactly.
+        """
+        if self.sampling_delay:
+            raise ValueError("the loop model already holds a sampling delay; start from the problem's own loop model")
+        if not (period > 0 and math.isfinite(period)) or computation_delay < 0:
+            raise ValueError(f"a sample period must be positive and finite and the computation delay >= 0, not {period}, {computation_delay}")
+        extra = (computation_delay + 0.5) * period
+        tau, w_sensor, delay = self.loop_parameters
+        structure = replace(self.structure, pade_order=self.structure.pade_order or pade_order)
+        return replace(self, structure=structure, loop_parameters=(tau, w_sensor, delay + extra), sampling_delay=extra)
 
 
 def loop_model(problem: Problem) -> LoopModel:
