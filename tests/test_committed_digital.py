@@ -63,14 +63,14 @@ def test_discrete_eigenvalues_are_those_of_the_committed_closed_loop_matrices(co
 @pytest.mark.slow
 def test_sampled_limits_recomputed_from_the_committed_gains(committed):
     """The exported gains of every channel on its sampled loop, every model of the set: the committed limits."""
-    from maglev_opt.jobs.export import digital_loop
+    from maglev_opt.design.digital_controller import digital_loop
     from maglev_opt.problem import load_problem
-    from maglev_opt.vehicle import modal_channels
+    from maglev_opt.vehicle import channel_set
 
     summary, _ = committed
     problem = load_problem(OUT / "problem.toml")
     ex = summary["export"]
-    for ch, gains in zip(modal_channels(problem), ex["gains"]):
+    for ch, gains in zip(channel_set(problem).channels, ex["gains"]):
         rows = digital_loop(problem, gains, ex["sample_rate_hz"], channel=ch).limits
         stored = ex["channels"][ch.name]["limits"]
         assert [r["name"] for r in rows] == [r["name"] for r in stored]

@@ -13,10 +13,10 @@ import pytest
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.analysis.robustness import margins
 from maglev_opt.cli.main import main
-from maglev_opt.design.codegen import C_FLAGS, flop_count, generate_step
+from maglev_opt.codegen import C_FLAGS, HOST_TOLERANCE, flop_count, generate_step, host_proof, static_checks, target_proof, target_toolchain
 from maglev_opt.design.digital import tustin_law
 from maglev_opt.jobs.analytic import analytic_study
-from maglev_opt.jobs.export import HOST_TOLERANCE, host_proof, static_checks, target_proof, target_toolchain
+from maglev_opt.jobs.designs import resolve_design
 from maglev_opt.model.loop_model import loop_model
 from maglev_opt.model.sampled import ControlLaw, sampled_loop
 from problems import ROOT, WORKSHEET, worksheet
@@ -126,9 +126,10 @@ def test_cli_export_tuned_gains_end_to_end(tmp_path):
     design = tmp_path / "tuned.json"
     design.write_text(json.dumps({"gains": TUNED}))
     out = tmp_path / "export"
-    code = main(["export", str(WORKSHEET), "--design", str(design), "--out", str(out), "--json", "--no-sweep", *sum((["--set", s] for s in SHORT), [])])
+    code = main(["export", str(WORKSHEET), "--design", str(design), "--out", str(out), "--json", "--no-sweep", "--keep-discretized",
+                 *sum((["--set", s] for s in SHORT), [])])
     summary = json.loads((out / "controller.json").read_text())
-    # 4 kHz costs the tuned design its 35 deg phase margin: a design failure (exit 1), everything written
+    # 4 kHz costs the tuned design its 35 deg phase margin: kept as discretized, a design failure (exit 1), everything written
     assert code == 1 and summary["status"] == "limits_not_met"
     failed = {r["name"] for r in summary["limits"] if not r["satisfied"]}
     assert "phase margin" in failed
@@ -167,17 +168,32 @@ def test_cli_export_bad_input_is_one_line(tmp_path, capsys):
     assert ROOT.exists()
 
 
-def test_sampling_problem_adds_the_hold_and_computation_delay():
-    from maglev_opt.jobs.export import sampling_problem
+def test_the_sampling_delay_is_a_field_of_the_loop_model():
+    """The tuner's model of the sampled loop: the hold and the computation delay, (c + 1/2) T, in the loop's delay, the
+    problem untouched; the sampled loop itself is discretized from the problem's own loop model only."""
+    from maglev_opt.design.sampled_tuning import sampling_model
+    from maglev_opt.design.tuning import Tuner
 
     problem = worksheet("controller.computation_delay=2")
-    shifted = sampling_problem(problem, 1 / 4000.0)
-    assert shifted.loop.delay == pytest.approx(problem.loop.delay + 2.5 / 4000.0, rel=1e-14)
-    assert shifted.loop.pade_order == problem.loop.pade_order and shifted.plant == problem.plant
+    model = loop_model(problem)
+    shifted = sampling_model(problem, 4000.0)
+    assert shifted.sampling_delay == 2.5 / 4000.0 and model.sampling_delay == 0.0
+    assert shifted.loop_parameters[2] == problem.loop.delay + 2.5 / 4000.0 == shifted.delay  # exactly: no text in between
+    assert shifted.structure == model.structure and shifted.plant == model.plant and shifted.loop_parameters[:2] == model.loop_parameters[:2]
+    assert shifted.without_delay.sampling_delay == shifted.sampling_delay and shifted.ideal.sampling_delay == 0.0
+    # a loop without delay takes the problem's Pade order for the hold's
+    free = loop_model(worksheet('loop.delay="0 s"'))
+    assert free.structure.pade_order == 0 and free.with_sampling(2.5e-4, 1, 2).structure.pade_order == 2
+    with pytest.raises(ValueError, match="sampling delay"):
+        sampled_loop(shifted, 4000.0, 2)
+    with pytest.raises(ValueError, match="already"):
+        shifted.with_sampling(2.5e-4, 2, 2)
+    tuner = Tuner(worksheet(*SHORT), model=sampling_model(worksheet(*SHORT), 4000.0))
+    assert tuner.model.delay == problem.loop.delay + 1.5 / 4000.0
 
 
 def test_discrete_check_is_worst_over_the_model_set(digital):
-    from maglev_opt.jobs.export import discrete_check
+    from maglev_opt.design.sampled_check import discrete_check
 
     problem, _, law = digital
     gains = [law.Ka, law.Kv, law.Ki, law.Kf]
@@ -196,14 +212,14 @@ def test_discrete_check_is_worst_over_the_model_set(digital):
 
 def test_sample_rate_sweep_finds_the_lowest_rate(digital):
     """Nominal plant, one limit: the phase margin grows with the rate, so the lowest passing rate is where it crosses 35 deg."""
-    from maglev_opt.jobs.export import sample_rate_sweep
+    from maglev_opt.design.sampled_check import channel_rate_sweep
 
     problem = worksheet(*SHORT, 'constraints.gust_gap="0 in"', 'constraints.descent_gap="0 in"', "constraints.max_sensitivity=0",
                         'constraints.delay_margin="0 ms"', 'constraints.coil_limit_scenarios="none"', 'constraints.phase_margin="35 deg"',
                         'limits.superconductor_ramp_rate="0 kA_turn/s"',
                         "uncertainty.mass_min=1.0", "uncertainty.mass_max=1.0", "uncertainty.stiffness=0.0", "uncertainty.current_gain=0.0")
     gains = [TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")]
-    sweep = sample_rate_sweep(problem, gains, 333.37, rates=(3000.0, 4000.0, 5000.0, 8000.0))
+    sweep = channel_rate_sweep(problem, gains, 333.37, rates=(3000.0, 4000.0, 5000.0, 8000.0))
     pm = [r["phase_margin"] for r in sweep["rows"]]
     assert pm == sorted(pm)
     # 34.54 deg at 4 kHz (below 35), more above: 5 kHz is the lowest rate from which all pass
@@ -212,23 +228,22 @@ def test_sample_rate_sweep_finds_the_lowest_rate(digital):
 
 
 @pytest.mark.slow
-def test_run_export_stage_and_its_report_section(tmp_path, monkeypatch):
-    """With a [controller] table `run` exports the tuned design; the report shows its margins, designs and proofs."""
-    import maglev_opt.jobs.export as export
-    from maglev_opt.jobs.run_result import Design, StageRecord
+def test_the_export_of_a_run_and_its_report_section(tmp_path):
+    """A run's export (the tuned design here stood in for by its gains): the report shows its margins, designs and proofs.
+
+    (Not through ``run``'s export stage: jobs/run.py follows the export_study signature separately.)"""
+    from maglev_opt.jobs.export import export_study
+    from maglev_opt.jobs.run_result import StageRecord
     from maglev_opt.report.html import write_report
     from maglev_opt.report.run_figures import run_driver, stage_figures
 
-    monkeypatch.setattr(export, "SWEEP_RATES_HZ", (4000.0, 12000.0))
-    # the tuner's run with the hold's delay is tested on its own (sampling_problem); here its gains are stood in for
-    monkeypatch.setattr(export, "tune_for_sampling",
-                        lambda problem, rate: export.SampledTuning(None, "not_run", [], stop_reason="tuner not run in this test"))
     problem = worksheet(*SHORT, 'controller.sample_rate="4 kHz"')
     study = run_driver(problem, tmp_path)
-    study.designs["tuned"] = Design.single("tuned", [TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")])
-    status, message = study._export()
-    assert status == "failed" and "limits_not_met" in message and "phase margin" in message  # 4 kHz costs the 35 deg
-    study.result.stages["export"] = StageRecord(status, message, 1)
+    tuned = resolve_design(problem, "analytic").with_gains([[TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")]], "tuned")
+    result = export_study(problem, tuned, tmp_path / "export", sweep_rates=(4000.0, 12000.0), retune="never")
+    assert result.status == "limits_not_met" and not next(r for r in result.limits if r["name"] == "phase margin")["satisfied"]  # 4 kHz costs the 35 deg
+    study.result.export = result
+    study.result.stages["export"] = StageRecord("failed", "tuned design at 4000 Hz: limits_not_met (phase margin)", 1)
     study.result.figures += stage_figures("export", study.result, study.figures_dir)
     ex = study.result.to_dict()["export"]
     assert ex["design"] == "tuned" and ex["sample_rate_hz"] == 4000.0 and (tmp_path / "export" / "maglev_step.c").exists()
@@ -251,3 +266,25 @@ def test_an_unstable_sampled_loop_exits_1_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and "the sampled loop is unstable at 4000 Hz" in err[-1], err
     assert (tmp_path / "controller.json").exists(), "the C and its record are written first"
+
+
+@pytest.mark.slow
+def test_cli_export_of_the_worksheet_meets_every_sampled_limit_by_default(tmp_path, capsys):
+    """`maglev-opt export problems/worksheet.toml` (the modal controller, the closed form): the discretized design misses
+    limits on the sampled loop at 4 kHz, so the gains are tuned against it; the C is that design, every limit is met
+    (the channels' on the sampled loop and the car's per module) and the proofs pass: exit 0."""
+    out = tmp_path / "export"
+    code = main(["export", str(WORKSHEET), "--out", str(out), "--json", "--no-sweep",
+                 *sum((["--set", s] for s in SHORT[:-1]), [])])  # SHORT without its decentralized override
+    summary = json.loads((out / "controller.json").read_text())
+    assert code == 0, capsys.readouterr().err
+    assert summary["structure"] == "modal" and summary["status"] == "ok" and summary["design"] == "analytic"
+    assert not all(r["satisfied"] for r in summary["designs"]["discretized"]["limits"])
+    assert summary["exported"] == "tuned_for_sampling" and summary["designs"]["tuned_for_sampling"]["verified"]
+    assert summary["gains"] == summary["designs"]["tuned_for_sampling"]["gains"]
+    for row in summary["limits"]:  # decided here, from value, bound and sense alone
+        ok = row["value"] < row["bound"] if row["name"].endswith("spectral_radius") else (
+            row["value"] <= row["bound"] if row["sense"] == "upper" else row["value"] >= row["bound"])
+        assert ok and row["satisfied"], row
+    assert {r["car_model"] for r in summary["limits"] if "car_model" in r} == {"linear", "nonlinear"}
+    assert summary["host"]["status"] == "passed" and summary["target"]["status"] in ("passed", "skipped")

@@ -19,14 +19,15 @@ import pytest
 import scipy.integrate
 
 from maglev_opt.analysis.robustness import exact_delay_margins
-from maglev_opt.jobs.export import _car_law, _digital_law, export_study, resolve_design
+from maglev_opt.design.digital import digital_law
+from maglev_opt.jobs.designs import resolve_design
+from maglev_opt.jobs.export import export_study
 from maglev_opt.model.loop_model import loop_model
-from maglev_opt.model.sampled import ModalLaw
+from maglev_opt.model.sampled import VehicleLaw
 from maglev_opt.vehicle import (
     DOF_NAMES,
-    channel_matrix,
+    channel_set,
     coupled_vehicle,
-    modal_channels,
     nonlinear_vehicle_scenarios,
     passing_step,
     sampled_car,
@@ -42,13 +43,13 @@ MODAL = ("controller.structure=modal", 'controller.sample_rate="4 kHz"')
 def _setup(*overrides, rate=4000.0):
     problem = worksheet(*MODAL, *overrides)
     model = loop_model(problem)
-    channels = modal_channels(problem)
-    _, gains = resolve_design(problem, "analytic")
+    controller = resolve_design(problem, "analytic")
+    gains = [list(g) for g in controller.gains]
     laws = []
-    for ch, g in zip(channels, gains):
+    for ch, g in zip(controller.channels, gains):
         found = exact_delay_margins(model, g, ch.plant)
-        laws.append(_digital_law(problem, g, 1.0 / rate, found[0].crossover_frequency))
-    law = ModalLaw(tuple(laws), channel_matrix(channels), problem.limits.coil_ampere_turns, True)
+        laws.append(digital_law(problem, g, 1.0 / rate, found[0].crossover_frequency))
+    law = VehicleLaw(tuple(laws), controller.measurement, problem.limits.coil_ampere_turns, True)
     body = vehicle_body(problem, model.plant)
     car = sampled_car(model.structure, list(model.loop_parameters), body, rate, problem.section("controller").computation_delay)
     return problem, model, gains, law, body, car, nonlinear_vehicle_scenarios(problem, body)
@@ -147,7 +148,7 @@ def test_an_arrival_inside_a_period_is_not_moved_to_a_sample(setup):
 def _continuous_car_peaks(problem, model, gains, body, horizon):
     """The continuous car with the delay refined (Pade order 6 in 3 sections): per-module coil and gap error peaks."""
     m = model.with_delay_sections(3, 6)
-    W = channel_matrix(modal_channels(problem))
+    W = channel_set(problem).measurement
     car = coupled_vehicle(m.structure, gains, list(model.loop_parameters), body.magnet, body.mass_matrix, body.geometry.axis_rows,
                           body.passive_stiffness, body.passive_damping, body.load_rows, DOF_NAMES, ("Fz", "Fy"), channels=W,
                           passive_rail=body.passive_rail)
@@ -217,7 +218,7 @@ def test_the_exports_verdict_includes_the_cars_per_module_limits(tmp_path):
     short = ('vehicle.horizon="0.1 s"', 'scenarios.descent.horizon="0.1 s"', 'scenarios.step.horizon="0.1 s"',
              'scenarios.gust.horizon="0.1 s"')
     problem = worksheet(*MODAL, *short)
-    result = export_study(problem, "analytic", tmp_path, proofs=False, sweep=False)
+    result = export_study(problem, resolve_design(problem, "analytic"), tmp_path, proofs=False, sweep=False, retune="never")
     car_rows = [r for r in result.limits if r["name"].startswith("car (")]
     assert {r["car_model"] for r in car_rows} == {"linear", "nonlinear"}
     assert {r["scenario"] for r in car_rows} == {"gust", "descent", "lateral_gust", "step_passing"}
@@ -242,9 +243,9 @@ def test_the_exports_verdict_includes_the_cars_per_module_limits(tmp_path):
 
 def test_a_decentralized_law_is_twelve_copies(setup):
     problem, model, gains, law, body, car, scenarios = setup
-    one = law.channels[0]
-    many = _car_law(one, 12)
-    assert many.n_channels == 12 and np.array_equal(many.rows, np.eye(12))
+    one = law.loops[0]
+    many = VehicleLaw((one,) * 12, channel_set(worksheet('controller.structure="decentralized"')).measurement, one.coil_limit, True)
+    assert many.n_channels == 12 and np.array_equal(many.rows, np.eye(12)) and many.module_law == one
     state, g = np.zeros(12), np.linspace(-1e-3, 1e-3, 12)
     _, coil, sc = many.step(state, g, 0 * g, 0 * g)
     for i in range(12):
@@ -257,8 +258,8 @@ def test_a_decentralized_law_is_twelve_copies(setup):
 def test_the_compiled_c_flies_the_car_as_the_python_law_does(setup, tmp_path):
     """The C in the loop of both cars on the passing step (issue #21 item 2): the compiled double step against the
     Python law, on the linear sampled-data car and on the 12 nonlinear magnets, sample by sample."""
-    from maglev_opt.design.codegen import generate_step
-    from maglev_opt.jobs.export import HOST_TOLERANCE, car_host_proof
+    from maglev_opt.codegen import HOST_TOLERANCE, generate_step
+    from maglev_opt.jobs.export_car import car_host_proof
 
     problem, model, gains, law, body, car, scenarios = setup
     generate_step(law, tmp_path / "c" / "double", "double")

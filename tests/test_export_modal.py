@@ -14,12 +14,12 @@ import pytest
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.analysis.sampled import simulate_sampled
 from maglev_opt.cli.main import main
-from maglev_opt.design.codegen import flop_count, generate_step
+from maglev_opt.codegen import HOST_TOLERANCE, flop_count, generate_step, host_proof, target_proof, target_toolchain
 from maglev_opt.design.digital import tustin_law
+from maglev_opt.design.digital_controller import digital_controller
 from maglev_opt.errors import UsageError
-from maglev_opt.jobs.export import HOST_TOLERANCE, digital_loop, host_proof, resolve_design, target_proof, target_toolchain
-from maglev_opt.model.sampled import ChannelLoops, ControlLaw, ModalLaw
-from maglev_opt.vehicle import channel_matrix, modal_channels
+from maglev_opt.jobs.designs import resolve_design
+from maglev_opt.model.sampled import ChannelLoops, ControlLaw, VehicleLaw
 from problems import WORKSHEET, worksheet
 
 SHORT = ('vehicle.horizon="0.1 s"', 'scenarios.gust.horizon="0.05 s"', 'scenarios.descent.horizon="0.05 s"', 'scenarios.step.horizon="0.05 s"')
@@ -33,18 +33,17 @@ needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler 
 def modal():
     """The modal problem's closed-form design per channel, made digital at 4 kHz."""
     problem = worksheet(*MODAL)
-    channels = modal_channels(problem)
-    _, gains = resolve_design(problem, "analytic")
-    loops = [digital_loop(problem, g, 4000.0, channel=ch) for ch, g in zip(channels, gains)]
-    W = channel_matrix(channels)
-    law = ModalLaw(tuple(d.law for d in loops), W, LIMIT, True)
-    return problem, channels, loops, law, ChannelLoops(tuple(d.loop for d in loops), W)
+    controller = resolve_design(problem, "analytic")
+    digital = digital_controller(problem, controller, 4000.0)
+    assert digital.law.coil_limit == LIMIT and digital.law.anti_windup and not digital.local
+    assert digital.c_law is digital.law and isinstance(digital.plant, ChannelLoops)
+    return problem, controller.channels, digital.loops, digital.law, digital.plant
 
 
-def _matrix_form(law: ModalLaw, state, gaps, velocities, accelerations):
-    """The modal law written as matrices (an independent implementation of ModalLaw.step)."""
+def _matrix_form(law: VehicleLaw, state, gaps, velocities, accelerations):
+    """The modal law written as matrices (an independent implementation of VehicleLaw.step)."""
     W = law.rows
-    Ka, Kv, Kf, inc, fb = (np.array([getattr(c, k) for c in law.channels]) for k in ("Ka", "Kv", "Kf", "increment", "feedthrough"))
+    Ka, Kv, Kf, inc, fb = (np.array([getattr(c, k) for c in law.loops]) for k in ("Ka", "Kv", "Kf", "increment", "feedthrough"))
     e = W @ gaps - Kv * (W @ velocities) - Ka * (W @ accelerations)
     coil = np.clip(W.T @ (Kf * e), -law.coil_limit, law.coil_limit)
     e_hat = (W @ coil) / Kf if law.anti_windup else e
@@ -78,9 +77,12 @@ def test_unsaturated_anti_windup_integrates_the_error_itself(modal):
 
 
 def test_identity_rows_are_the_decentralized_law():
-    """With W = I (one channel per module) every channel is the one-loop ControlLaw, bit for bit, in float32 too."""
+    """With W = I (one loop per module, one law) every module runs the one-loop ControlLaw, bit for bit, in float32 too:
+    the law is then the module law (its C is one module's step), and run once per module it is the law of all."""
     one = tustin_law([6.5e-5, 0.0162, 567.2, 4.59e6], 2.5e-4, 333.0, LIMIT)
-    law = ModalLaw((one,) * 12, np.eye(12), LIMIT, True)
+    law = VehicleLaw((one,) * 12, np.eye(12), LIMIT, True)
+    assert law.module_law == one and law.c_law == one and law.c_law.signature.inputs == (("measurements", 3),)
+    each = law.on_modules(one.step)
     rng = np.random.default_rng(11)
     for dtype in (np.float64, np.float32):
         for _ in range(10):
@@ -88,6 +90,12 @@ def test_identity_rows_are_the_decentralized_law():
             state, coil, sc = law.step(x3, g, v, a, dtype=dtype)
             for i in range(12):
                 assert (state[i], coil[i], sc[i]) == one.step(x3[i], (g[i], v[i], a[i]), dtype)
+            if dtype is np.float64:
+                for x, y in zip(each(x3, g, v, a), (state, coil, sc)):
+                    assert np.array_equal(x, y)
+    # rows that combine modules, or different laws on the modules, are a central law: one step of every module
+    assert VehicleLaw((one,) * 12, np.eye(12)[::-1], LIMIT, True).module_law is None
+    assert VehicleLaw((one,) * 11 + (tustin_law([6.5e-5, 0.0162, 500.0, 4.59e6], 2.5e-4, 333.0, LIMIT),), np.eye(12), LIMIT).module_law is None
 
 
 def test_channel_loops_closed_by_the_modal_law_are_the_channels_own_loops(modal):
@@ -134,9 +142,9 @@ def test_host_closed_loop_equals_the_python_modal_law(modal, tmp_path):
 def test_host_proof_detects_a_wrong_modal_step(modal, tmp_path):
     """The check can fail: C whose yaw channel's Kf is off by 1e-9 does not pass as the design."""
     problem, _, _, law, plant = modal
-    channels = list(law.channels)
-    channels[-1] = ControlLaw(**{**channels[-1].to_dict(), "Kf": channels[-1].Kf * (1 + 1e-9)})
-    wrong = dataclasses.replace(law, channels=tuple(channels))
+    loops = list(law.loops)
+    loops[-1] = ControlLaw(**{**loops[-1].to_dict(), "Kf": loops[-1].Kf * (1 + 1e-9)})
+    wrong = dataclasses.replace(law, loops=tuple(loops))
     for precision in ("double", "float"):
         generate_step(wrong, tmp_path / "src" / precision, precision)
     proof = host_proof(plant, law, {"step": worksheet_scenarios(problem)["step"]}, tmp_path / "src", tmp_path / "build")
@@ -177,12 +185,12 @@ def test_modal_cortex_m4_build_under_qemu_equals_the_float32_law(modal, tmp_path
 @pytest.mark.slow
 def test_cli_export_modal_end_to_end(tmp_path):
     problem = worksheet(*MODAL)
-    _, gains = resolve_design(problem, "analytic")
+    controller = resolve_design(problem, "analytic")
     design = tmp_path / "modal.json"
-    names = [ch.name for ch in modal_channels(problem)]
-    design.write_text(json.dumps({"channels": {n: dict(zip(("Ka", "Kv", "Ki", "Kf"), g)) for n, g in zip(names, gains)}}))
+    names = list(controller.names)
+    design.write_text(json.dumps({"channels": {n: {"gains": dict(zip(("Ka", "Kv", "Ki", "Kf"), g))} for n, g in zip(names, controller.gains)}}))
     out = tmp_path / "export"
-    code = main(["export", str(WORKSHEET), "--design", str(design), "--out", str(out), "--json", "--no-sweep",
+    code = main(["export", str(WORKSHEET), "--design", str(design), "--out", str(out), "--json", "--no-sweep", "--keep-discretized",
                  *sum((["--set", s] for s in MODAL), [])])
     summary = json.loads((out / "controller.json").read_text())
     assert code in (0, 1) and summary["structure"] == "modal" and set(summary["channels"]) == set(names)

@@ -8,7 +8,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "maglev_opt"
 #: Layers along the data flow. A package may import only from the layers listed before it: the jobs compute
 #: and never draw, the report draws the jobs' typed results, the CLI wires the two together.
-LAYERS = (("base", "problem"), ("model",), ("analysis",), ("design",), ("certify",), ("vehicle",), ("sweep",),
+LAYERS = (("base", "problem"), ("model",), ("analysis",), ("design",), ("codegen",), ("certify",), ("vehicle",), ("sweep",),
           ("jobs",), ("report",), ("cli",))
 
 BASE = {"errors", "units", "results", "linalg", "display", "parallel", "interrupts", "lazy"}

@@ -13,7 +13,8 @@ import scipy.signal
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.analysis.robustness import discrete_frequency_response, discrete_margins, margins
 from maglev_opt.analysis.sampled import inter_sample, simulate_sampled
-from maglev_opt.design.digital import controller_step_function, euler_law, tustin_law
+from maglev_opt.codegen import step_function
+from maglev_opt.design.digital import euler_law, tustin_law
 from maglev_opt.errors import ProblemError
 from maglev_opt.jobs.analytic import analytic_study
 from maglev_opt.model.closed_loop import LoopStructure, evaluate
@@ -181,7 +182,7 @@ def test_tustin_prewarped_integrator_is_exact_at_the_crossover():
 
 def test_casadi_step_equals_the_python_law(setup):
     _, _, _, _, _, law = setup
-    f = controller_step_function(law)
+    f = step_function(law)
     for meas, x3 in (((1e-3, 0.02, -0.5), 1e-4), ((5e-3, 0.0, 3.0), -2e-3), ((-4e-3, -0.1, 1.0), 0.0)):
         ours = law.step(x3, meas)
         theirs = [float(v) for v in f(x3, meas)]

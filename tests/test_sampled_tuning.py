@@ -8,9 +8,17 @@ from dataclasses import dataclass
 
 import pytest
 
-from maglev_opt.design.digital import _tightened, tune_against_sampled_loop, worst_sampled_margin
-from maglev_opt.jobs.export import digital_loop, sampled_tuning_design, tune_for_sampling
+from maglev_opt.design.digital_controller import digital_loop
+from maglev_opt.design.sampled_tuning import (
+    _tightened,
+    sampled_tuning_design,
+    tune_against_sampled_loop,
+    tune_for_sampling,
+    worst_sampled_margin,
+)
+from maglev_opt.jobs.designs import resolve_design
 from maglev_opt.results import Limit
+from maglev_opt.vehicle import channel_set
 from problems import worksheet
 
 # The decentralized module loop on short horizons (as tests/test_export.py): one tuning in seconds.
@@ -140,7 +148,7 @@ def test_bound_scale_must_not_loosen_a_limit():
 def test_direct_discrete_tuning_meets_every_sampled_limit_at_3_khz():
     """At 3 kHz the tuner on the delay-shifted loop misses Ms on the sampled loop; tightened, it meets every limit."""
     problem = worksheet(*SHORT, 'controller.sample_rate="3 kHz"')
-    tuning = tune_for_sampling(problem, 3000.0)
+    (tuning,) = tune_for_sampling(problem, channel_set(problem), 3000.0)
     first, last = tuning.iterations[0], tuning.iterations[-1]
     assert first["missed"], "the first solve on the shifted loop met every sampled limit: this problem no longer tests the iteration"
     assert first["worst_margin_to_bound"] < 0 < last["worst_margin_to_bound"]
@@ -163,13 +171,10 @@ def test_direct_discrete_tuning_meets_every_sampled_limit_at_3_khz():
 def test_modal_worksheet_at_4_khz_meets_every_sampled_limit_in_every_channel():
     """problems/worksheet.toml (modal) at 4 kHz: the yaw channel's shifted solve draws 15.005 kA-turn in the combined
     scenario on the sampled loop; tightened per channel, every channel meets every limit and only yaw re-solves."""
-    from maglev_opt.jobs.export import modal_tune_for_sampling
-    from maglev_opt.vehicle import modal_channels
-
     # One start a channel: every channel's first start is its best (the run's solver.multistart), so the design is the same.
     problem = worksheet('controller.sample_rate="4 kHz"', "tune.starts=1")
-    channels = modal_channels(problem)
-    tunings = modal_tune_for_sampling(problem, channels, 4000.0)
+    channels = channel_set(problem).channels
+    tunings = tune_for_sampling(problem, channel_set(problem), 4000.0)
     names = [ch.name for ch in channels]
     for ch, tuning in zip(channels, tunings):
         assert tuning.status == "verified", (ch.name, tuning.stop_reason, tuning.worst)
@@ -201,7 +206,7 @@ def test_the_c_is_the_tuned_design_only_when_it_holds_and_the_discretized_one_do
     assert exported_design(_designs(False, True))[0] == "tuned_for_sampling"
     which, why = exported_design(_designs(False, False))
     assert which == "discretized" and "misses Ms" in why and "no design tuned for sampling meets" in why
-    assert "give --retune" in exported_design(_designs(False, None))[1]
+    assert "--keep-discretized" in exported_design(_designs(False, None))[1]
 
 
 @pytest.mark.slow
@@ -216,7 +221,7 @@ def test_export_with_retune_writes_the_c_of_the_design_that_meets_every_limit(tm
 
     problem = worksheet(*SHORT, 'controller.sample_rate="3 kHz"')
     monkeypatch.chdir(tmp_path)
-    result = export_study(problem, "tuned", Path("relative") / "export", sweep=False, retune=True)
+    result = export_study(problem, resolve_design(problem, "tuned"), Path("relative") / "export", sweep=False)
     tmp_path = tmp_path / "relative" / "export"
     discretized = result.designs["discretized"]["limits"]
     assert not all(_within(r) for r in discretized), "the discretized design meets every limit at 3 kHz: nothing to retune"

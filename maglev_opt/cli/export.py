@@ -13,16 +13,23 @@ from ..errors import DesignFailure, UsageError
 def add_parser(sub, add_problem_arguments) -> None:
     p = sub.add_parser("export", help="C code for one controller step at [controller] sample_rate, proven on the host and an emulated Cortex-M4")
     add_problem_arguments(p)
-    p.add_argument("--design", default="analytic", metavar="analytic|tuned|FILE",
-                   help="the continuous design to make digital: closed form, the tuner's, or a JSON file with gains Ka, Kv, Ki, Kf (SI)")
+    p.add_argument("--design", default="analytic", metavar="analytic|tuned|FILE.json",
+                   help="the continuous design to make digital: the closed form at each channel's plant, the tuner's (every "
+                        "channel, with the vehicle modes), or a JSON file with gains Ka, Kv, Ki, Kf (SI; per channel under "
+                        "channels.<name>.gains)")
     p.add_argument("--no-sweep", action="store_true", help="skip the sample-rate sweep")
-    p.add_argument("--retune", action="store_true",
-                   help="also tune the gains against the sampled loop (the tuner on the delay-shifted loop, its bounds tightened "
-                        "until the exact sampled-loop check meets every limit); the C is that design when the discretized one misses a limit")
+    retune = p.add_mutually_exclusive_group()
+    retune.add_argument("--keep-discretized", dest="retune", action="store_const", const="never", default="when_needed",
+                        help="keep the continuous design discretized even when it misses a limit on the sampled loop (then exit 1); "
+                             "by default the gains are then tuned against the sampled loop (the tuner on the delay-shifted loop, "
+                             "its bounds tightened until the exact sampled-loop check meets every limit) and the C is that design")
+    retune.add_argument("--retune", dest="retune", action="store_const", const="always",
+                        help="tune against the sampled loop even when the discretized design meets every limit (the designs side by side)")
     p.set_defaults(handler=run)
 
 
 def run(args) -> int:
+    from ..jobs.designs import resolve_design
     from ..jobs.export import export_study
     from ..problem import load_problem
     from .main import dumps
@@ -30,7 +37,7 @@ def run(args) -> int:
     if args.out is None:
         raise UsageError("export needs --out DIR for the generated C; add e.g. --out build/controller")
     problem = load_problem(args.problem, args.overrides)
-    result = export_study(problem, args.design, args.out, sweep=not args.no_sweep, retune=args.retune)
+    result = export_study(problem, resolve_design(problem, args.design), args.out, sweep=not args.no_sweep, retune=args.retune)
     from ..report.export_figures import export_figures
 
     result.files += [f"figures/{n}" for n in export_figures(args.out / "figures", problem, result)]
@@ -100,8 +107,7 @@ def render(problem, result) -> str:
         parts.append(table([(n, f"peak gap {show.length(p['peak_gap_error'])}; coil command {show.ampere_turns(p['peak_coil_command'])}"
                                 + (f" (unsaturated {show.ampere_turns(p['peak_coil_command_linear'])})" if "peak_coil_command_linear" in p else ""))
                             for n, p in result.scenarios.items()],
-                           "Scenarios on the digital loop, saturation and anti-windup included"
-                           + (" (every module of the modal controller)" if result.structure == "modal" else "")))
+                           "Scenarios on the digital loop, saturation and anti-windup included"))
     if result.car:
         rows = []
         for name, models in result.car["scenarios"].items():

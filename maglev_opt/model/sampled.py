@@ -25,9 +25,11 @@ period; there is no algebraic loop in the sampled loop.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -115,15 +117,27 @@ def foh_input_matrices(A: np.ndarray, B: np.ndarray, period: float) -> tuple[np.
     return E[:n, n:n + m], E[:n, n + m:]
 
 
+class StepSignature(NamedTuple):
+    """The C step's interface: the state's size, the measurement inputs after it (name, size), the output sizes
+    (state_next, coil_command, sc_command)."""
+
+    state: int
+    inputs: tuple[tuple[str, int], ...]
+    outputs: tuple[int, int, int]
+
+
 @dataclass(frozen=True)
 class ControlLaw:
-    """The digital PI with gap, velocity and acceleration feedback, in the operation order of the C step.
+    """The digital PI with gap, velocity and acceleration feedback of one loop on one module's sensors.
 
     e = gap - Kv v - Ka a;  coil = sat(Kf e);  e_hat = coil / Kf with anti-windup (else e);
     sc = Kf (x3 + feedthrough e_hat);  x3+ = x3 + increment e_hat.
     ``increment`` is Ki times the integrator's step and ``feedthrough`` Ki times its direct term
     (Tustin: step T', direct term T'/2; forward Euler: T and 0). Back-calculation with tracking
     time 1/Ki makes the integrator integrate the error the saturated coil acts on, e_hat.
+
+    As a law of modules it is one loop on one module (``loops`` itself, ``rows`` [[1]]): its operations are
+    :func:`step_terms`, the same sequence as a :class:`VehicleLaw`'s and as the generated C's.
     """
 
     Ka: float
@@ -134,20 +148,47 @@ class ControlLaw:
     feedthrough: float
     coil_limit: float = math.inf
     anti_windup: bool = True
+    _coefficients: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @property
+    def loops(self) -> tuple[ControlLaw]:
+        return (self,)
+
+    @property
+    def rows(self) -> np.ndarray:
+        return _ONE_MODULE
+
+    n_channels = 1
+    n_modules = 1
+
+    @property
+    def signature(self) -> StepSignature:
+        """state [x3]; one input, the module's [gap, velocity, acceleration]; scalar outputs."""
+        return StepSignature(1, (("measurements", 3),), (1, 1, 1))
+
+    @staticmethod
+    def sensors(blocks):
+        """(gaps, velocities, accelerations) of the step's inputs: the one module's three sensors."""
+        (m,) = blocks
+        return [m[0]], [m[1]], [m[2]]
 
     def step(self, x3, measurements, dtype=np.float64):
         """(x3_next, coil_command, sc_command) for one sample, in ``dtype`` arithmetic (float32 for the float build)."""
-        c = {k: dtype(getattr(self, k)) for k in ("Ka", "Kv", "Kf", "increment", "feedthrough")}
-        gap, vel, acc = (dtype(v) for v in measurements)
-        x3 = dtype(x3)
-        e = (gap - c["Kv"] * vel) - c["Ka"] * acc
-        coil = c["Kf"] * e
-        if math.isfinite(self.coil_limit):
-            limit = dtype(self.coil_limit)
-            coil = min(max(coil, -limit), limit)
-        e_hat = coil / c["Kf"] if self.anti_windup else e
-        sc = c["Kf"] * (x3 + c["feedthrough"] * e_hat)
-        return x3 + c["increment"] * e_hat, coil, sc
+        gap, velocity, acceleration = measurements
+        (state,), (coil,), (sc,) = step_terms(self, [dtype(x3)], [[dtype(gap), dtype(velocity), dtype(acceleration)]], dtype, _clip)
+        return state, coil, sc
+
+    def step_blocks(self, state, blocks, dtype=np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The step on its C signature: (state, input blocks) -> (state_next, coil, sc) as ``dtype`` arrays."""
+        return _numeric_step(self, state, blocks, dtype)
+
+    def step_of(self, call):
+        """A function on this law's C signature (lists in, lists out) as a step with :meth:`step`'s calling convention."""
+        def step(state, measurements):
+            (x3,), (coil,), (sc,) = call([state], measurements)
+            return x3, coil, sc
+
+        return step
 
     def linear(self) -> ControlLaw:
         """The same law without saturation (the loop the margins and eigenvalues describe)."""
@@ -157,23 +198,31 @@ class ControlLaw:
         return {k: getattr(self, k) for k in ("Ka", "Kv", "Ki", "Kf", "increment", "feedthrough", "coil_limit", "anti_windup")}
 
 
-@dataclass(frozen=True)
-class ModalLaw:
-    """The modal controller (controller.structure = "modal"): one :class:`ControlLaw` per channel between a
-    measurement transform and an allocation, in the operation order of the C step.
+_ONE_MODULE = np.ones((1, 1))
+_ONE_MODULE.flags.writeable = False
 
-    Channel j measures y_j = w_j . y (gap, velocity and acceleration of the modules, w_j = ``rows[j]``), forms its
+
+@dataclass(frozen=True)
+class VehicleLaw:
+    """The digital law of every module: one :class:`ControlLaw` per measurement row, between the measurement
+    transform and the allocation, in the operation order of the C step.
+
+    Loop j measures y_j = w_j . y (gap, velocity and acceleration of the modules, w_j = ``rows[j]``), forms its
     error e_j = g_j - Kv_j v_j - Ka_j a_j and command c_j = Kf_j e_j; the modules' coil commands are
-    u = sat(W^T c) at +-``coil_limit`` each. With anti-windup each channel integrates the error its saturated
+    u = sat(W^T c) at +-``coil_limit`` each. With anti-windup each loop integrates the error its saturated
     modules act on, e_hat_j = (W u)_j / Kf_j (back-calculation through the allocation: W W^T = I, so unsaturated
     e_hat = e). The modules' superconducting commands are W^T sc with sc_j = Kf_j (x3_j + fb_j e_hat_j).
-    The channel laws' own ``coil_limit`` and ``anti_windup`` are not used: saturation is per module.
+    The loop laws' own ``coil_limit`` and ``anti_windup`` are not used: saturation is per module.
+
+    A modal controller has one row per rigid-body channel; the decentralized one the identity, every module its own
+    loop with the same law: then each module's controller can run that law alone (:attr:`module_law`).
     """
 
-    channels: tuple[ControlLaw, ...]
-    rows: np.ndarray  # (n_channels, n_modules), orthonormal
+    loops: tuple[ControlLaw, ...]
+    rows: np.ndarray  # (n_loops, n_modules), orthonormal
     coil_limit: float = math.inf
     anti_windup: bool = True
+    _coefficients: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n_channels(self) -> int:
@@ -183,56 +232,126 @@ class ModalLaw:
     def n_modules(self) -> int:
         return self.rows.shape[1]
 
+    @property
+    def module_law(self) -> ControlLaw | None:
+        """The one law every module runs alone on its own sensors, when there is one: the rows are the identity and
+        every loop has the same law. The digital controller is then that law flashed on each module's controller (the
+        C of one module); otherwise (rows that combine modules) it is one central step on every module's sensors."""
+        W = self.rows
+        if W.shape[0] != W.shape[1] or not np.array_equal(W, np.eye(W.shape[0])) or len(set(self.loops)) != 1:
+            return None
+        one = self.loops[0]
+        return dataclasses.replace(one, coil_limit=self.coil_limit, anti_windup=self.anti_windup)
+
+    @property
+    def c_law(self) -> ControlLaw | VehicleLaw:
+        """The law the generated C step implements: :attr:`module_law` when there is one, else this law."""
+        return self.module_law or self
+
+    def on_modules(self, step):
+        """A step of :attr:`c_law`'s calling convention as a step of every module ``(state, gaps, velocities,
+        accelerations) -> (state_next, coil, sc)``: the module law once per module, each with its own state."""
+        if self.module_law is None:
+            return step
+
+        def each(state, gaps, velocities, accelerations):
+            out = [step(state[i], (gaps[i], velocities[i], accelerations[i])) for i in range(self.n_modules)]
+            return tuple(np.array([o[j] for o in out], dtype=float) for j in range(3))
+
+        return each
+
+    @property
+    def signature(self) -> StepSignature:
+        """state: the loops' integrators; inputs: every module's gap, velocity and acceleration; outputs per module."""
+        n, m = self.n_channels, self.n_modules
+        return StepSignature(n, tuple((name, m) for name in MEASUREMENT_NAMES), (n, m, m))
+
+    @staticmethod
+    def sensors(blocks):
+        gaps, velocities, accelerations = blocks
+        return gaps, velocities, accelerations
+
     def step(self, state, gaps, velocities, accelerations, dtype=np.float64):
         """(state_next (n_channels,), coil_commands (n_modules,), sc_commands (n_modules,)) in ``dtype`` arithmetic."""
-        args = ([dtype(v) for v in values] for values in (state, gaps, velocities, accelerations))
-        out = modal_step_terms(self, *args, dtype, lambda v, lo, hi: min(max(v, lo), hi))
-        return tuple(np.array(part, dtype=dtype) for part in out)
+        return self.step_blocks(state, (gaps, velocities, accelerations), dtype)
 
-    def linear(self) -> ModalLaw:
-        return ModalLaw(self.channels, self.rows, math.inf, self.anti_windup)
+    def step_blocks(self, state, blocks, dtype=np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return _numeric_step(self, state, blocks, dtype)
+
+    def step_of(self, call):
+        def step(state, gaps, velocities, accelerations):
+            return tuple(np.array(v) for v in call(state, gaps, velocities, accelerations))
+
+        return step
+
+    def linear(self) -> VehicleLaw:
+        return VehicleLaw(self.loops, self.rows, math.inf, self.anti_windup)
 
     def to_dict(self) -> dict:
-        return {"channels": [c.to_dict() for c in self.channels], "rows": self.rows.tolist(), "coil_limit": self.coil_limit,
+        # "channels": the loop laws, one per row (a modal controller's rows are its channels)
+        return {"channels": [c.to_dict() for c in self.loops], "rows": self.rows.tolist(), "coil_limit": self.coil_limit,
                 "anti_windup": self.anti_windup}
 
 
 def _combine(weights, values, zero):
-    """sum_i weights[i] values[i] left to right, exact-zero weights skipped (as CasADi's graph drops them)."""
+    """sum_i weights[i] values[i] left to right, exact-zero weights skipped (as CasADi's graph drops them) and a weight
+    of exactly 1 the value itself (as CasADi's graph simplifies it; IEEE arithmetic leaves the product exact anyway)."""
     total = None
     for w, v in zip(weights, values):
         if w != 0:
-            term = w * v
+            term = v if w == 1 else w * v
             total = term if total is None else total + term
     return zero if total is None else total
 
 
-def modal_step_terms(law: ModalLaw, state, gaps, velocities, accelerations, dtype, clip):
-    """The modal step on scalars of any arithmetic: numpy ``dtype`` scalars (``ModalLaw.step``) or CasADi SX
-    (``dtype`` None: the generated C), so both evaluate one sequence of operations. ``clip(v, lo, hi)`` saturates.
+def step_terms(law: ControlLaw | VehicleLaw, state, blocks, dtype, clip):
+    """The step of ``law`` on scalars of any arithmetic: numpy ``dtype`` scalars (``law.step``) or CasADi SX
+    (``dtype`` None: the generated C), so every evaluation runs one sequence of operations. ``state`` is a list of
+    the loops' integrators, ``blocks`` the step's inputs (``law.signature``), ``clip(v, lo, hi)`` saturates.
 
     The allocation of the commands Kf_j e_j is written as A e with A = W^T diag(Kf) (each entry one double
     product): CasADi folds a constant times a constant-times-x into one constant, so writing w (Kf e) would
-    make the C round differently from the Python law (the float build must equal it bit for bit).
+    make the C round differently from the Python law (the float build must equal it bit for bit). The one module
+    of a :class:`ControlLaw` (weight 1) is then e = (gap - Kv v) - Ka a, coil = Kf e, ... operation for operation.
     """
-    c = (lambda v: dtype(v)) if dtype is not None else float  # constants in the arithmetic's precision
-    W = [[c(w) for w in row] for row in law.rows]
-    A = [[c(float(law.rows[j, i]) * ch.Kf) for j, ch in enumerate(law.channels)] for i in range(law.n_modules)]
-    zero = c(0.0)
-    errors = []
-    for j, ch in enumerate(law.channels):
-        g, v, a = (_combine(W[j], y, zero) for y in (gaps, velocities, accelerations))
-        errors.append((g - c(ch.Kv) * v) - c(ch.Ka) * a)
+    gaps, velocities, accelerations = law.sensors(blocks)
+    W, A, loops, limit, zero = _coefficients(law, dtype)
+    errors = [(_combine(w, gaps, zero) - Kv * _combine(w, velocities, zero)) - Ka * _combine(w, accelerations, zero)
+              for w, (Ka, Kv, _, _, _) in zip(W, loops)]
     coil = [_combine(row, errors, zero) for row in A]
-    if math.isfinite(law.coil_limit):
-        limit = c(law.coil_limit)
+    if limit is not None:
         coil = [clip(u, -limit, limit) for u in coil]
     state_next, integral = [], []
-    for j, ch in enumerate(law.channels):
-        e_hat = _combine(W[j], coil, zero) / c(ch.Kf) if law.anti_windup else errors[j]
-        integral.append(state[j] + c(ch.feedthrough) * e_hat)  # sc_j = Kf_j times this
-        state_next.append(state[j] + c(ch.increment) * e_hat)
+    for j, (w, (_, _, Kf, fb, inc)) in enumerate(zip(W, loops)):
+        e_hat = _combine(w, coil, zero) / Kf if law.anti_windup else errors[j]
+        integral.append(state[j] + fb * e_hat)  # sc_j = Kf_j times this
+        state_next.append(state[j] + inc * e_hat)
     return state_next, coil, [_combine(row, integral, zero) for row in A]
+
+
+def _coefficients(law, dtype):
+    """(W, A = W^T diag(Kf), per loop (Ka, Kv, Kf, feedthrough, increment), the coil limit or None, zero) as constants of
+    the arithmetic: ``dtype`` scalars, or Python floats for CasADi (``dtype`` None). Kept per law and arithmetic."""
+    found = law._coefficients.get(dtype)
+    if found is None:
+        c = (lambda v: dtype(v)) if dtype is not None else float
+        rows = law.rows
+        W = [[c(w) for w in row] for row in rows]
+        A = [[c(float(rows[j, i]) * ch.Kf) for j, ch in enumerate(law.loops)] for i in range(rows.shape[1])]
+        loops = [tuple(c(getattr(ch, k)) for k in ("Ka", "Kv", "Kf", "feedthrough", "increment")) for ch in law.loops]
+        found = (W, A, loops, c(law.coil_limit) if math.isfinite(law.coil_limit) else None, c(0.0))
+        law._coefficients[dtype] = found
+    return found
+
+
+def _numeric_step(law, state, blocks, dtype):
+    args = [dtype(v) for v in state], [[dtype(v) for v in block] for block in blocks]
+    out = step_terms(law, *args, dtype, _clip)
+    return tuple(np.array(part, dtype=dtype) for part in out)
+
+
+def _clip(v, lo, hi):
+    return min(max(v, lo), hi)
 
 
 @dataclass(frozen=True)
@@ -382,9 +501,22 @@ class SampledLoop:
         """The analog state one period later, exactly."""
         return self.Phi @ x + self.Gamma_early @ early + self.Gamma_late @ late + self.Gw_value @ w + self.Gw_slope @ slope
 
+    @staticmethod
+    def module_step(step):
+        """A step of the law of this loop's module as a step of this loop: the same step (cf. :meth:`ChannelLoops.module_step`)."""
+        return step
+
+    @staticmethod
+    def module_sensors(measurements: np.ndarray) -> np.ndarray:
+        """Recorded measurements (N, 3) as the module's sensors read them: the same (cf. :meth:`ChannelLoops.module_sensors`)."""
+        return measurements
+
 
 def sampled_loop(model: LoopModel, sample_rate_hz: float, computation_delay: int, plant=None) -> SampledLoop:
     """Discretize the analog side of ``model`` exactly at ``sample_rate_hz`` (the model's plant unless ``plant`` is given)."""
+    if model.sampling_delay:
+        raise ValueError("the sampled loop holds the zero-order hold and the computation delay itself: discretize the "
+                         "problem's own loop model, not one with a sampling delay (LoopModel.with_sampling)")
     structure = model.structure
     params = (plant or model.plant).parameters
     A, B, Cm, Dm, Co, Do = (np.array(M, dtype=float) for M in analog_plant_function(structure)(params, list(model.loop_parameters)))
@@ -402,7 +534,7 @@ def sampled_loop(model: LoopModel, sample_rate_hz: float, computation_delay: int
 
 @dataclass(frozen=True)
 class ChannelLoops:
-    """The modal controller's channel loops side by side, for stepping the controller of all modules against them.
+    """The channel loops side by side, for stepping the law of all modules (:class:`VehicleLaw`) against them.
 
     On the rigid body (linearized magnet, no passive coupling) the module combination w_j . x of channel j is
     exactly the channel's own loop at its plant, driven by the combination w_j . u of the module commands; the
@@ -474,3 +606,8 @@ class ChannelLoops:
             return state_next, W @ np.asarray(coil, dtype=float), W @ np.asarray(sc, dtype=float)
 
         return channel_step
+
+    def module_sensors(self, measurements: np.ndarray) -> np.ndarray:
+        """Recorded channel measurements (N, 3 n_channels) as the modules' sensors read them, (N, 3 n_modules):
+        every module's gap, then every velocity, then every acceleration (the central step's inputs)."""
+        return np.stack([m.reshape(-1, 3).T @ self.rows for m in measurements]).reshape(len(measurements), -1)

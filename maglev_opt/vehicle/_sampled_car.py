@@ -4,7 +4,7 @@ the loop delay in samples, and the guideway met by each module at its own time (
 The analog side is the coupled rigid body of :mod:`._coupled` without its continuous controller: every module's
 magnet (linearized, or K_m I^2 / gap^2 with ``nonlinear``), its control coil's lag and its three anti-aliasing
 filters (gap, velocity, acceleration), as the single-module sampled loop (:mod:`maglev_opt.model.sampled`) has them.
-The digital law (:class:`~maglev_opt.model.sampled.ModalLaw`, the same operations as the exported C) samples every
+The digital law (:class:`~maglev_opt.model.sampled.VehicleLaw`, the same operations as the exported C) samples every
 module's filtered sensors at t_k^-, and its commands reach the coils ``computation_delay`` samples later plus the
 transport delay (whole samples in a buffer, the fraction by splitting the period).
 
@@ -265,9 +265,9 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
         The sampled car (:func:`sampled_car`).
     step
         ``step(state, gaps, velocities, accelerations) -> (state_next, coil_commands, sc_commands)``
-        (:meth:`ModalLaw.step <maglev_opt.model.sampled.ModalLaw.step>`, or the compiled C wrapped so).
+        (:meth:`VehicleLaw.step <maglev_opt.model.sampled.VehicleLaw.step>`, or the compiled C wrapped so).
     controller_states
-        Size of the law's state (a modal law: one integrator per channel).
+        Size of the law's state (one integrator per loop of the law).
     scenario
         A piecewise-linear :class:`~maglev_opt.analysis.responses.Scenario` with inputs (Fz, Fy, g1..gn), or a
         :class:`~maglev_opt.vehicle.GuidewaySteps`.

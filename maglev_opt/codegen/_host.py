@@ -1,0 +1,152 @@
+"""The C step compiled on the host: the compiler's static checks, the step through ctypes, and the closed-loop proof
+that both builds are the Python law on the loops the step closes."""
+
+from __future__ import annotations
+
+import ctypes
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis.sampled import simulate_sampled
+from ..model.sampled import ChannelLoops, ControlLaw, SampledLoop, VehicleLaw
+from ._c import C_FLAGS, STEP_NAME
+
+#: Relative agreement the double-precision C closed loop must reach with the Python discrete loop.
+HOST_TOLERANCE = 1e-12
+#: Stated bound on the float build's closed loop against the double one, relative to each signal's peak
+#: (float32 rounding is 6e-8; measured 1.1e-6 to 1.2e-6 on the worksheet's designs over every scenario's full horizon).
+FLOAT_BOUND = 1e-5
+#: The same bound for a step whose loops measure sums of several module sensors (a modal controller's: 12-term sums
+#: with alternating signs for sway, pitch, yaw), which cancel: float32 rounding relative to a channel's own peak is
+#: larger (measured 1.11e-5 on the worksheet's modal tuning, gust, 1 s horizon; the float build equals Python's
+#: float32 law exactly, so this is float32 arithmetic, not a defect of the C).
+SUMMED_FLOAT_BOUND = 1e-4
+
+
+def float_bound(law: ControlLaw | VehicleLaw) -> float:
+    """:data:`FLOAT_BOUND`, or :data:`SUMMED_FLOAT_BOUND` when a loop of ``law`` measures a sum of module sensors."""
+    return FLOAT_BOUND if int(np.max(np.count_nonzero(law.rows, axis=1))) == 1 else SUMMED_FLOAT_BOUND
+
+
+def compile_host(source_dir: Path, precision: str, build: Path) -> Path:
+    """The ``precision`` build of the step under ``source_dir`` as a shared library in ``build``."""
+    cc = shutil.which("cc")
+    if cc is None:
+        raise RuntimeError("no C compiler 'cc' on PATH")
+    lib = build / f"lib{STEP_NAME}_{precision}.so"
+    src = build / precision
+    src.mkdir(parents=True, exist_ok=True)
+    for f in (source_dir / precision).iterdir():
+        shutil.copy(f, src / f.name)
+    cmd = [cc, *C_FLAGS, "-shared", "-fPIC", str(src / f"{STEP_NAME}.c"), "-o", str(lib)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr}")
+    return lib
+
+
+def static_checks(compiler: str, source: Path, flags, build: Path) -> dict:
+    """The compiler's own call graph and stack usage of the step (-fcallgraph-info=su): recursion, allocation, stack.
+
+    Recursion is a cycle in the call graph; allocation is a call to malloc and kin; a stack that is
+    not "static" would be alloca or a variable-length array.
+    """
+    build.mkdir(parents=True, exist_ok=True)
+    obj = build / (source.stem + ".o")
+    cmd = [compiler, *flags, "-c", "-fcallgraph-info=su", str(source), "-o", str(obj)]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=build)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr}")
+    graph = (build / (source.stem + ".ci")).read_text()
+    edges = re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', graph)
+    stacks = {name: (int(size), kind) for name, size, kind in re.findall(r'title: "([^"]+)" label: "[^"]*?\\n(\d+) bytes \((\w+)\)"', graph)}
+    calls: dict[str, set] = {}
+    for a, b in edges:
+        calls.setdefault(a, set()).add(b)
+
+    def reaches(start, target, seen=()):
+        return any(n == target or (n not in seen and reaches(n, target, seen + (n,))) for n in calls.get(start, ()))
+
+    recursive = sorted(f for f in calls if reaches(f, f))
+    allocators = sorted({b for _, b in edges if b in ("malloc", "calloc", "realloc", "free", "alloca")})
+    step = stacks.get(STEP_NAME, (None, None))
+    return {"compiler": compiler, "recursive_functions": recursive, "allocators_called": allocators,
+            "non_static_stack": sorted(n for n, (_, kind) in stacks.items() if kind != "static"),
+            "step_stack_bytes": step[0], "calls": sorted(f"{a} -> {b}" for a, b in edges),
+            "passed": not recursive and not allocators and all(kind == "static" for _, kind in stacks.values())}
+
+
+def _c_function(lib_path: Path, precision: str, in_sizes, out_sizes):
+    """The compiled step with ``len(in_sizes)`` dense inputs and ``len(out_sizes)`` outputs as a Python function of
+    sequences, returning a tuple of lists (through ctypes, casadi_real ``precision``)."""
+    real = ctypes.c_float if precision == "float" else ctypes.c_double
+    lib = ctypes.CDLL(str(lib_path))
+    fn = getattr(lib, STEP_NAME)
+    fn.restype = ctypes.c_int
+    ins, outs = [(real * n)() for n in in_sizes], [(real * n)() for n in out_sizes]
+    arg = (ctypes.POINTER(real) * len(ins))(*(ctypes.cast(b, ctypes.POINTER(real)) for b in ins))
+    res = (ctypes.POINTER(real) * len(outs))(*(ctypes.cast(b, ctypes.POINTER(real)) for b in outs))
+
+    def call(*inputs):
+        for buf, values in zip(ins, inputs):
+            buf[:] = [float(v) for v in values]
+        if fn(arg, res, None, None, 0) != 0:
+            raise RuntimeError("the C step returned an error")
+        return tuple(list(b) for b in outs)
+
+    call.library = lib  # keep the library alive as long as the step
+    return call
+
+
+def c_step(lib_path: Path, precision: str, law: ControlLaw | VehicleLaw):
+    """The compiled step of ``law`` through ctypes, with ``law.step``'s calling convention: ``step(x3, measurements)
+    -> (x3_next, coil, sc)`` of the module law, ``step(state, gaps, velocities, accelerations) -> (state_next, coil,
+    sc)`` (arrays) of the law of all modules."""
+    signature = law.signature
+    call = _c_function(lib_path, precision, (signature.state, *(size for _, size in signature.inputs)), signature.outputs)
+    step = law.step_of(call)
+    step.library = call.library
+    return step
+
+
+def relative_error(a, b) -> float:
+    """max |a - b| / max |b| per column, the worst column (a column that is zero throughout compares absolutely)."""
+    a, b = np.atleast_2d(np.asarray(a, float).T).T, np.atleast_2d(np.asarray(b, float).T).T
+    scale = np.maximum(np.max(np.abs(b), axis=0), 1e-300)
+    return float(np.max(np.max(np.abs(a - b), axis=0) / scale))
+
+
+def _python_step(law, dtype):
+    return lambda *args: law.step(*args, dtype=dtype)
+
+
+def host_proof(loop: SampledLoop | ChannelLoops, law: ControlLaw | VehicleLaw, scenarios: dict, source_dir: Path, build: Path) -> dict:
+    """Both builds in closed loop against the Python discrete plant, scenario by scenario: ``loop`` is the module loop
+    of the module law, the channel loops side by side of the law of all modules (``loop.module_step``)."""
+    lib_double = compile_host(source_dir, "double", build)
+    lib_float = compile_host(source_dir, "float", build)
+    step_d, step_f = (loop.module_step(c_step(lib, precision, law)) for lib, precision in ((lib_double, "double"), (lib_float, "float")))
+    py_d, py_f32 = (loop.module_step(_python_step(law, dtype)) for dtype in (np.float64, np.float32))
+    rows = {}
+    worst, worst_float, worst_float32 = 0.0, 0.0, 0.0
+    for name, scenario in scenarios.items():
+        ref = simulate_sampled(loop, law, scenario, step=py_d)
+        c_run = simulate_sampled(loop, law, scenario, step=step_d)
+        f_run = simulate_sampled(loop, law, scenario, step=step_f)
+        f32 = simulate_sampled(loop, law, scenario, step=py_f32)
+        err = max(relative_error(c_run.y, ref.y), relative_error(c_run.commands, ref.commands))
+        ferr = max(relative_error(f_run.y, ref.y), relative_error(f_run.commands, ref.commands))
+        f32err = max(relative_error(f_run.commands, f32.commands), relative_error(f_run.y, f32.y))
+        worst, worst_float, worst_float32 = max(worst, err), max(worst_float, ferr), max(worst_float32, f32err)
+        rows[name] = {"steps": len(ref.t) - 1, "double_vs_python": err, "float_vs_python_double": ferr,
+                      "float_vs_python_float32": f32err}
+    checks = static_checks(shutil.which("cc"), source_dir / "double" / f"{STEP_NAME}.c", C_FLAGS, build / "static")
+    bound = float_bound(law)
+    passed = worst <= HOST_TOLERANCE and worst_float <= bound and checks["passed"]
+    return {"status": "passed" if passed else "failed", "compiler": shutil.which("cc"), "flags": list(C_FLAGS), "static_checks": checks,
+            "tolerance": HOST_TOLERANCE, "float_bound": bound, "max_relative_error": worst,
+            "float_max_relative_error": worst_float, "float_vs_float32_max_relative_error": worst_float32, "scenarios": rows}

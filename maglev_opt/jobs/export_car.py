@@ -1,0 +1,199 @@
+"""The exported digital law on the 12-module car (physics mode): the sampled-data car, linear and on the nonlinear
+magnets, the physical scenarios with every module's limits, anti-windup on the passing step, and the compiled C
+flown on the car.
+
+The car is :func:`~maglev_opt.vehicle.sampled_car`: the analog car, a zero-order hold on every module's commands,
+the loop delay in samples. The law is every module's (:class:`~maglev_opt.model.sampled.VehicleLaw`): the
+decentralized controller's module law once per module, or the modal controller's central step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from ..codegen import HOST_TOLERANCE, c_step, compile_host, relative_error
+from ..model.loop_model import loop_model
+from ..model.sampled import VehicleLaw
+from ..problem import Problem
+from ..results import Limit
+from .anti_windup import anti_windup_scenario, saturating_step
+
+#: The car's small-signal check: the nonlinear car with the discrete law against the linear sampled-data car on the
+#: passing step divided by this (the magnets' curvature is what is left: it grows tenfold with a tenfold input).
+CAR_SMALL_SIGNAL_SCALE = 1000.0
+CAR_DELAY_MODEL = ("exact: the loop delay in samples (computation delay + whole samples of loop.delay in the hold's buffer, "
+                   "its fraction by splitting the period), no Pade")
+CAR_UNITS = {"peak_gap_error": "m", "peak_coil_current": "A", "peak_coil_command": "A", "peak_coil_command_unsaturated": "A",
+             "peak_coil_current_unsaturated": "A",
+             "peak_sc_current": "A", "peak_sc_ramp_rate": "A/s", "min_gap": "m", "contact_time": "s", "arrival_times": "s",
+             "height_along_axis": "m", "speed": "m/s", "horizon": "s", "samples_at_or_beyond_limit": "1 (samples)",
+             "small_signal": "1 (relative to the linear car's peak)", "t": "s", "gap_error": "m", "coil_command": "A",
+             "sc_current": "A"}
+
+
+def _car_run(car, law: VehicleLaw, scenario, plant=None, step=None):
+    from ..vehicle import simulate_sampled_car
+
+    return simulate_sampled_car(car, law.step if step is None else step, scenario, controller_states=law.n_channels, plant=plant)
+
+
+def _car_entry(car, law: VehicleLaw, run, unsat) -> dict:
+    """Per-module peaks of one car run (``unsat``: the same scenario with the law unsaturated, when ``run`` saturated)."""
+    per = lambda a: [float(v) for v in a]  # noqa: E731
+    cmd = np.max(np.abs(run.coil_command), axis=0)
+    saturated = np.abs(run.coil_command) >= law.coil_limit
+    entry = {"peak_gap_error": per(run.peak_gap_error), "peak_coil_current": per(run.peak_coil), "peak_coil_command": per(cmd),
+             "peak_coil_command_unsaturated": per(np.max(np.abs(unsat.coil_command), axis=0)) if unsat is not None else per(cmd),
+             "peak_coil_current_unsaturated": per(unsat.peak_coil) if unsat is not None else per(run.peak_coil),
+             "peak_sc_current": per(np.max(np.abs(run.sc), axis=0)), "peak_sc_ramp_rate": per(run.sc_ramp_rate(car.period)),
+             "samples_at_or_beyond_limit": int(np.sum(np.any(saturated, axis=1))), "saturated": bool(np.any(saturated)),
+             "steps": int(len(run.t) - 1)}
+    if run.nonlinear:
+        entry.update(min_gap=per(run.min_gap), contact_time=run.contact_time, failed_module=run.failed_module,
+                     levitation_held=run.contact_time is None)
+    return entry
+
+
+def _car_limits(problem: Problem, model_name: str, entry: dict, scenario: str, nominal_gap: float | None) -> list[dict]:
+    """The problem's per-module limits in one car scenario (worst module each, no tolerance): the gap bound of the scenario
+    ([constraints] gust_gap, descent_gap, step_gap for the passing step), the coil limit on the unsaturated law's coil
+    current (the quantity the tuner limits), the superconductor ramp rate (the held command's increment over a period),
+    and on the nonlinear car the smallest air gap (above rail contact at CONTACT x the nominal gap, strictly)."""
+    from ..vehicle import CONTACT
+
+    lim = problem.section("constraints")
+    gap_bound = {"gust": lim.gust_gap, "descent": lim.descent_gap, "step_passing": lim.step_gap}.get(scenario, 0.0)
+    coil = problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0
+    rows = []
+
+    def worst(name, values, bound, unit, sense="upper", strict=False):
+        i = int(np.argmax(values) if sense == "upper" else np.argmin(values))
+        rows.append(dict(Limit.check(f"car ({model_name}): {name}, {scenario}, module {i + 1}", float(values[i]), bound, sense, unit,
+                                     strict=strict, active=False).to_dict(),
+                         scenario=scenario, module=i + 1, car_model=model_name, delay_model=CAR_DELAY_MODEL))
+
+    if gap_bound > 0:
+        worst("peak gap error", entry["peak_gap_error"], gap_bound, "m")
+    if coil > 0:
+        # the coil's ampere-turns with the law unsaturated, the quantity the tuner, the vehicle stage and the sampled loop's
+        # check limit (the saturating law's are clipped by construction); whether a module's command reached the limit
+        # (the law saturated) is the entry's "saturated"
+        worst("peak coil current (unsaturated law)", entry["peak_coil_current_unsaturated"], coil, "A")
+    if problem.limits.superconductor_ramp_rate > 0:
+        worst("peak superconductor ramp rate", entry["peak_sc_ramp_rate"], problem.limits.superconductor_ramp_rate, "A/s")
+    if entry.get("min_gap") is not None and nominal_gap is not None:
+        worst("smallest air gap", entry["min_gap"], CONTACT * nominal_gap, "m", sense="lower", strict=True)
+    return rows
+
+
+def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> tuple[dict, list[dict], object]:
+    """The exported law (every module's, :class:`~maglev_opt.model.sampled.VehicleLaw`) on the 12-module car (physics
+    mode): (the ``car`` block of controller.json, its limit rows, the sampled car).
+
+    The physical scenarios of the vehicle stage (:func:`~maglev_opt.vehicle.nonlinear_vehicle_scenarios`): the gust on
+    the car, the descent, the lateral gust and the guideway step passing under the car at ``ride.speed`` (module i meets
+    it at t_i = (X_front - X_i) / V, generally inside a sample period: the period is split there exactly). On (a) the
+    linear sampled-data car: the analog car, zero-order hold on every module's commands, the loop delay in samples;
+    (b) the 12 nonlinear magnets K_m I^2 / gap^2 with the same law, held between samples. Anti-windup is shown on the
+    nonlinear car on the passing step scaled up until the unsaturated law's module command peaks at
+    ANTI_WINDUP_OVERDRIVE times the coil limit.
+    """
+    from ..vehicle import nonlinear_vehicle_scenarios, sampled_car, scaled_scenario, vehicle_body
+
+    model = loop_model(problem)
+    ctrl = problem.section("controller")
+    body = vehicle_body(problem, model.plant)
+    if law.n_modules != body.geometry.axis_rows.shape[0]:
+        raise ValueError(f"the law has {law.n_modules} modules, the car {body.geometry.axis_rows.shape[0]}")
+    car = sampled_car(model.structure, list(model.loop_parameters), body, ctrl.sample_rate_hz, ctrl.computation_delay)
+    scenarios = nonlinear_vehicle_scenarios(problem, body)
+    plant = model.plant if model.plant.has_nonlinear_model and nonlinear else None
+    out = {"model": {"linear": "the analog 12-module car (coupled rigid body, linearized magnets, coil lag, anti-aliasing filters), "
+                               "zero-order hold on every module's coil and superconducting commands",
+                     "nonlinear": "the same car on the nonlinear magnets K_m (I0 + c + s)^2 / gap^2 (K_m = K/12), the discrete law "
+                                  "held between samples (exponential trapezoidal rule on the magnets' departure from linear)"},
+           "law": "the exported discrete law (the operations of the C step; the C is proven equal to it on the channel loops and "
+                  "on the car's passing step, host.car)",
+           "delay_model": CAR_DELAY_MODEL, "period": car.period, "hold_lag_samples": car.hold_lag, "delay_split": car.split,
+           "peaks_at": "the samples and every breakpoint inside a period (a step's arrival, the delay's split)",
+           "scenarios": {}, "units": CAR_UNITS}
+    step = scenarios["step_passing"]
+    out["step_passing"] = {"arrival_times": [float(t) for t in step.arrival], "speed": problem.section("ride").speed,
+                           "height_along_axis": float(step.heights[0]),
+                           "arrivals_inside_a_period": int(np.sum(np.abs(step.arrival / car.period - np.round(step.arrival / car.period)) > 1e-9))}
+    if plant is None:
+        out["nonlinear_skipped"] = "the problem gives no operating point for the nonlinear magnets (plant.nominal_gap)" if nonlinear else "not requested"
+    rows: list[dict] = []
+    for name, sc in scenarios.items():
+        out["scenarios"][name] = {}
+        for model_name, p in (("linear", None), ("nonlinear", plant)):
+            if model_name == "nonlinear" and p is None:
+                continue
+            run = _car_run(car, law, sc, p)
+            unsat = _car_run(car, law.linear(), sc, p) if np.any(np.abs(run.coil_command) >= law.coil_limit) else None
+            entry = _car_entry(car, law, run, unsat)
+            out["scenarios"][name][model_name] = entry
+            rows += _car_limits(problem, model_name, entry, name, None if p is None else float(p.gap))
+    if plant is not None:
+        small = scaled_scenario(step, CAR_SMALL_SIGNAL_SCALE)
+        a, b = _car_run(car, law, small), _car_run(car, law, small, plant)
+        agree = {k: float(np.max(np.max(np.abs(getattr(a, k) - getattr(b, k)), axis=0) / np.max(np.abs(getattr(a, k)), axis=0)))
+                 for k in ("gap_error", "coil", "sc")}
+        from ..vehicle import AGREEMENT_TOLERANCE
+
+        out["small_signal"] = {"scenario": small.name, "measure": "worst module, max |nonlinear - linear| / max |linear| at the samples",
+                               **agree, "tolerance": AGREEMENT_TOLERANCE, "agrees": max(agree.values()) <= AGREEMENT_TOLERANCE}
+        out["anti_windup"] = car_anti_windup(car, law, step, plant)
+    return out, rows, car
+
+
+def car_anti_windup(car, law: VehicleLaw, step, plant) -> dict:
+    """The passing step scaled until the unsaturated law's largest module command is ANTI_WINDUP_OVERDRIVE x the coil
+    limit, on the nonlinear car: back-calculation, plain integration and the unsaturated law. Series: the module whose
+    unsaturated command peaks highest."""
+    lin = _car_run(car, law.linear(), step)
+    scenario, scale = saturating_step(step, float(np.max(np.abs(lin.coil_command))), law.coil_limit)
+    out = {"plant": "the 12 nonlinear magnets, the discrete law in the loop", "runs": {},
+           "scenario": dict(anti_windup_scenario(scale, scenario), physical="the guideway step passing under the car at ride.speed",
+                            scaled_on="the linear sampled-data car (the nonlinear car's unsaturated command differs by the magnets' curvature)")}
+    runs = {"anti_windup": dataclasses.replace(law, anti_windup=True), "no_anti_windup": dataclasses.replace(law, anti_windup=False),
+            "unsaturated": law.linear()}
+    results = {name: _car_run(car, one, scenario, plant) for name, one in runs.items()}
+    module = int(np.argmax(np.max(np.abs(results["unsaturated"].coil_command), axis=0)))
+    for name, r in results.items():
+        g = r.gap_error[:, module]
+        sign = np.sign(g[np.argmax(np.abs(g))])
+        out["runs"][name] = {"module": module + 1, "peak_gap_error": float(np.max(r.peak_gap_error)),
+                             "overshoot": float(max(0.0, -sign * np.min(sign * g))),
+                             "peak_sc_current": float(np.max(np.abs(r.sc))), "peak_coil_command": float(np.max(np.abs(r.coil_command))),
+                             "final_gap_error": float(g[-1]), "gap_contact_time": r.contact_time, "min_gap": float(np.min(r.min_gap)),
+                             "samples_at_or_beyond_limit": int(np.sum(np.any(np.abs(r.coil_command) >= law.coil_limit, axis=1))),
+                             "t": r.t.tolist()[::4], "gap_error": g.tolist()[::4], "coil_command": r.coil_command[::4, module].tolist(),
+                             "sc_current": r.sc[::4, module].tolist()}
+    return out
+
+
+def car_host_proof(problem: Problem, car, law: VehicleLaw, source_dir: Path, build: Path) -> dict:
+    """The compiled double step (of ``law.c_law``, on every module as :meth:`VehicleLaw.on_modules` runs it) flown on
+    the car's passing step, against the Python law: on the linear sampled-data car and on the 12 nonlinear magnets
+    (the car's verdict is the Python law's: this shows the C is that law on the physical scenario too, in both cars)."""
+    from ..vehicle import nonlinear_vehicle_scenarios, vehicle_body
+
+    model = loop_model(problem)
+    step = nonlinear_vehicle_scenarios(problem, vehicle_body(problem, model.plant))["step_passing"]
+    compiled = law.on_modules(c_step(compile_host(source_dir, "double", build), "double", law.c_law))
+
+    def disagreement(plant=None) -> tuple[float, int]:
+        ref, run = _car_run(car, law, step, plant), _car_run(car, law, step, plant, step=compiled)
+        return max(relative_error(run.coil_command, ref.coil_command), relative_error(run.sc_command, ref.sc_command),
+                   relative_error(run.gap_error, ref.gap_error)), int(len(ref.t) - 1)
+
+    err, steps = disagreement()
+    out = {"scenario": "step_passing", "steps": steps, "double_vs_python": err, "max_relative_error": err, "tolerance": HOST_TOLERANCE}
+    if model.plant.has_nonlinear_model:
+        nonlinear, _ = disagreement(model.plant)
+        out.update(nonlinear_double_vs_python=nonlinear, max_relative_error=max(err, nonlinear))
+    return out
