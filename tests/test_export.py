@@ -288,3 +288,32 @@ def test_cli_export_of_the_worksheet_meets_every_sampled_limit_by_default(tmp_pa
         assert ok and row["satisfied"], row
     assert {r["car_model"] for r in summary["limits"] if "car_model" in r} == {"linear", "nonlinear"}
     assert summary["host"]["status"] == "passed" and summary["target"]["status"] in ("passed", "skipped")
+
+
+def test_cli_export_design_is_resolved_as_every_sub_command_resolves_it(monkeypatch, tmp_path):
+    """`export --design tuned` is :func:`resolve_design`'s tuned controller (tune_controller: every channel, with the
+    vehicle modes), and the CLI's retune flags reach the job; the job itself is stood in for here."""
+    import types
+
+    import maglev_opt.jobs.export as export_job
+    import maglev_opt.jobs.tune as tune_job
+    from maglev_opt.errors import DesignFailure
+    from maglev_opt.vehicle import channel_set
+
+    problem = worksheet(*SHORT)
+    tuned = channel_set(problem).with_gains([[TUNED[k] for k in ("Ka", "Kv", "Ki", "Kf")]], "tuned")
+    monkeypatch.setattr(tune_job, "tune_controller", lambda problem, **kw: types.SimpleNamespace(ok=True, design=tuned))
+    seen = []
+
+    def stand_in(problem, controller, out_dir, **options):
+        seen.append((controller, options))
+        raise DesignFailure("stand-in")
+
+    monkeypatch.setattr(export_job, "export_study", stand_in)
+    sets = sum((["--set", s] for s in SHORT), [])
+    for flags, retune in (([], "when_needed"), (["--keep-discretized"], "never"), (["--retune"], "always")):
+        assert main(["export", str(WORKSHEET), "--design", "tuned", "--out", str(tmp_path), *flags, *sets]) == 1
+        controller, options = seen[-1]
+        assert controller == tuned and options["retune"] == retune
+    with pytest.raises(SystemExit):  # one or the other
+        main(["export", str(WORKSHEET), "--out", str(tmp_path), "--retune", "--keep-discretized", *sets])

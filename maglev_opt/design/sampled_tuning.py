@@ -185,10 +185,15 @@ def tune_for_sampling(problem: Problem, controller, sample_rate_hz: float) -> li
     ``sample_rate_hz``, one :class:`SampledTuning` per channel; None in worksheet mode (its loop is ideal: it cannot
     carry the hold's delay).
 
-    Each channel's NLP is its tuner's (the channel's mode; not the vehicle modes, which the sampled check does not
-    pose either) on :func:`sampling_model`. The first solves run on the cores (:func:`maglev_opt.parallel.fork_map`,
-    as :func:`~maglev_opt.jobs.tune.tune_controller` runs them); each channel is then tightened on its own, and a
-    channel whose first solve meets every sampled limit is not re-solved.
+    Each channel's NLP is its tuner's at the channel's own model set (a modal channel's mode; the module loop's box
+    for the decentralized channel), on :func:`sampling_model`: the set the verdict, the channel's sampled loop at
+    every model, is taken on. Not the vehicle modes a shared decentralized design holds in ``tune``: the tightening
+    aims the NLP's bounds at the sampled check's figures, and with the modes' models in the NLP it did not meet them
+    (tests/test_sampled_tuning.py's decentralized problem at 3 kHz: worst margin -0.061 after the cap); the coupled
+    modes are judged on the car (:func:`~maglev_opt.jobs.export_car.car_study`), whose per-module limits are in the
+    export's verdict. The first solves run on the cores (:func:`maglev_opt.parallel.fork_map`, as tune_controller runs
+    them); each channel is then tightened on its own, and a channel whose first solve meets every sampled limit is not
+    re-solved.
     """
     from ..parallel import fork_map
 
