@@ -497,8 +497,8 @@ class RunStudy:
 
         # The tuned design, else the problem's own closed form (its structure: the closed form at each channel's plant).
         design = self.designs["tuned"] if "tuned" in self.designs else resolve_design(self.problem, "analytic")
-        # retune: the report shows the continuous, the discretized and the tuned-for-sampling designs side by side
-        result = export_study(self.problem, design, self.out / "export", retune=True)
+        # retune always: the report shows the continuous, the discretized and the tuned-for-sampling designs side by side
+        result = export_study(self.problem, design, self.out / "export", retune="always")
         self.result.export = result
         if result.status != "ok":
             failed = [r["name"] for r in result.limits if not r["satisfied"]]
