@@ -41,10 +41,11 @@ FAST = ["--set", "sweep.mass_points=2", "--set", "sweep.nominal_gap_points=2", "
 
 
 def _fast_vehicle(monkeypatch):
-    import maglev_opt.jobs.vehicle as vehicle
+    import maglev_opt.jobs.run as job
 
-    # The nonlinear module check costs ~13 s per design and scenario set; one scenario shows the table.
-    monkeypatch.setattr(vehicle, "vehicle_study", functools.partial(vehicle.vehicle_study, monte_carlo=False, nonlinear_scenarios=("gust",)))
+    # The nonlinear module check costs ~13 s per design and scenario set; one scenario shows the table. The CLI's run
+    # takes the default RunSettings: these tests give it theirs (the library passes settings=... instead).
+    monkeypatch.setattr(job, "RunSettings", functools.partial(job.RunSettings, monte_carlo=False, nonlinear_scenarios=("gust",)))
 
 
 class ReportParser(HTMLParser):
