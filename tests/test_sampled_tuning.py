@@ -16,7 +16,6 @@ from maglev_opt.design.sampled_tuning import (
     tune_for_sampling,
     worst_sampled_margin,
 )
-from maglev_opt.jobs.designs import resolve_design
 from maglev_opt.results import Limit
 from maglev_opt.vehicle import channel_set
 from problems import worksheet
@@ -211,17 +210,22 @@ def test_the_c_is_the_tuned_design_only_when_it_holds_and_the_discretized_one_do
 
 @pytest.mark.slow
 def test_export_with_retune_writes_the_c_of_the_design_that_meets_every_limit(tmp_path, monkeypatch):
-    """At 3 kHz the discretized tuned design breaks Ms on the sampled loop; with --retune the C is the design tuned for
-    sampling, every limit of the exported law is met (recomputed here) and the host proof runs on that law. The output
-    directory is relative (as `make results` gives it): the compilers, which run elsewhere, must still find the C."""
+    """At 3 kHz the discretized module-loop tuning breaks Ms on the sampled loop; by default the C is then the design
+    tuned for sampling, every limit of the exported law is met (recomputed here) and the host proof runs on that law.
+    The output directory is relative (as `make results` gives it): the compilers, which run elsewhere, must still find
+    the C. (The module loop's own tuning: with the vehicle modes, `--design tuned`, this short problem has no feasible
+    design.)"""
     import json
     from pathlib import Path
 
+    from maglev_opt.design.tuning import Tuner
     from maglev_opt.jobs.export import export_study
 
     problem = worksheet(*SHORT, 'controller.sample_rate="3 kHz"')
+    tuned = Tuner(problem).solve()
+    assert tuned.ok
     monkeypatch.chdir(tmp_path)
-    result = export_study(problem, resolve_design(problem, "tuned"), Path("relative") / "export", sweep=False)
+    result = export_study(problem, channel_set(problem).with_gains([tuned.gains.vector], "tuned"), Path("relative") / "export", sweep=False)
     tmp_path = tmp_path / "relative" / "export"
     discretized = result.designs["discretized"]["limits"]
     assert not all(_within(r) for r in discretized), "the discretized design meets every limit at 3 kHz: nothing to retune"
