@@ -160,6 +160,8 @@ def _si_of_text(tag: dict) -> float:
     unit, si = tag["data-unit"], tag["data-si"]
     if unit == "Hz" and si == "rad/s":  # cycles per second, stored in rad/s (a field stored in Hz is shown as it is)
         return number * 2 * math.pi
+    if unit == si == "ULP":  # a count of float32 steps: not a pint unit, shown as stored
+        return number
     return number if not unit else Q_(number, unit).to(si or "dimensionless").magnitude
 
 
