@@ -141,7 +141,6 @@ class ExportResult:
         return d
 
 
-
 def exported_design(designs: dict) -> tuple[str, str]:
     """(which design the C is, why): the discretized continuous design, unless it misses a limit on the sampled loop
     and the design tuned for sampling meets every one, exactly (then that one: the C to flash is the one that holds)."""
@@ -179,7 +178,7 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
         discretized design misses a sampled limit) or ``"never"``; the C is the tuned design when the discretized
         one misses a limit and the tuned one meets every one (:func:`exported_design`).
     car
-        In physics mode, also fly the exported law on the 12-module car, linear and nonlinear (:func:`car_study`);
+        In physics mode, also fly the exported law on the 12-module car, linear and nonlinear (:func:`~.export_car.car_study`);
         its per-module limits join the verdict.
 
     Returns
@@ -194,11 +193,12 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
     ctrl = problem.section("controller")
     fs = ctrl.sample_rate_hz
     names = list(controller.names)
+    several = len(names) > 1  # the JSON names rows and blocks by channel only when there are several
     discretized = digital_controller(problem, controller, fs)
     messages = [_sampling_message(problem)]
     if problem.mode == "worksheet":
         messages.append("worksheet mode: the sampled loop uses the physical gust Fd (slip 1 belongs to the continuous algebraic loop)")
-    if len(names) > 1:
+    if several:
         messages.append(f"{controller.structure} controller: {len(names)} channels ({', '.join(names)}), each sampled at its own plant; "
                         f"the top-level margins are the {names[controller.lead]} channel's, the limits every channel's")
     designs = {"continuous": {"gains": _per_channel(names, [d.gains for d in discretized.loops]), "loop": "continuous",
@@ -211,7 +211,7 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
         if tunings is None:
             messages.append("worksheet mode: the tuner's loop is ideal, it cannot carry the hold's delay; not tuned for sampling")
         else:
-            entry, note = sampled_tuning_design(problem, tunings, fs, names if len(names) > 1 else None)
+            entry, note = sampled_tuning_design(problem, tunings, fs, names if several else None)
             messages.append(note)
             if entry is not None:
                 designs["tuned_for_sampling"] = entry
@@ -220,13 +220,12 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
     digital = discretized
     if exported == "tuned_for_sampling":
         tuned = designs[exported]["gains"]
-        digital = digital_controller(problem, controller, fs, gains=tuned if len(names) > 1 else [tuned])
+        digital = digital_controller(problem, controller, fs, gains=tuned if several else [tuned])
     rho = digital.spectral_radius
     scenarios = worksheet_scenarios(problem)
     peaks, checks, diagnostics = _scenario_runs(digital, scenarios) if rho < 1 else ({}, {}, {})
     car_block, car_rows, sampled = car_study(problem, digital.law) if rho < 1 and car and problem.mode != "worksheet" else ({}, [], None)
     lead = digital.loops[controller.lead]
-    several = len(names) > 1
     result = ExportResult(
         problem=problem.name, design=controller.design, gains=_per_channel(names, [d.gains for d in digital.loops]), sample_rate_hz=fs,
         computation_delay=ctrl.computation_delay, precision=ctrl.precision, law=digital.c_law.to_dict(), continuous=lead.continuous,
