@@ -595,16 +595,22 @@ def test_a_library_tune_interrupted_inside_ipopt_raises_and_gives_no_result(tmp_
     it again after the solve, so a library caller gets the interrupt, never a "failed" or any other result."""
     script = tmp_path / "tune.py"
     script.write_text(LIBRARY_TUNE)
-    proc = subprocess.Popen([sys.executable, str(script), str(WORKSHEET)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        for line in proc.stderr:
-            if "TEST: ipopt begins" in line:
-                break
-        time.sleep(0.1)  # inside the solve (about a second)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
+    # The signal is sent 0.1 s after the child says a solve began; on a loaded machine the parent can read that line
+    # after the solve ended, and the signal lands between solves (a KeyboardInterrupt in Python, not the case under
+    # test). Such a miss of the harness is tried again, up to three times; every run must end in KeyboardInterrupt.
+    for _ in range(3):
+        proc = subprocess.Popen([sys.executable, str(script), str(WORKSHEET)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            for line in proc.stderr:
+                if "TEST: ipopt begins" in line:
+                    break
+            time.sleep(0.1)  # inside the solve (about a second)
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=60)
+        finally:
+            proc.kill()
+        assert out.strip() == "KeyboardInterrupt", out
+        if "TEST: ipopt ends NonIpopt_Exception_Thrown" in err:
+            break
     assert "TEST: ipopt ends NonIpopt_Exception_Thrown" in err, "the signal did not land inside the solve: " + err[-500:]
-    assert out.strip() == "KeyboardInterrupt", out
