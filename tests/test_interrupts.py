@@ -326,7 +326,12 @@ def test_a_sweep_with_two_workers_stops_with_its_workers_and_loses_no_point(tmp_
 
 
 LIBRARY_SWEEP = r'''
+import signal
 import sys
+
+# A process started in the background of a non-interactive shell inherits SIGINT ignored, and Python then keeps it
+# ignored: a library caller at a terminal has Python's own Ctrl-C handler, so the script installs it.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from pathlib import Path
 from maglev_opt.problem import load_problem
 from maglev_opt.sweep import run_sweep
@@ -554,6 +559,10 @@ def test_a_library_callers_ctrl_c_is_recorded_and_raised(tmp_path, monkeypatch):
 
 #: A library caller's tune, with the same marker around each IPOPT solve.
 LIBRARY_TUNE = r'''
+import signal
+import sys
+
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as LIBRARY_SWEEP: Python's own Ctrl-C handler
 import sys
 
 import casadi
