@@ -43,18 +43,11 @@ def worksheet_ideal(*overrides: str):
 def module_design(problem, gains=None, design: str = "analytic"):
     """The decentralized controller (every module its own loop) with ``gains`` [Ka, Kv, Ki, Kf] (SI), default the
     module loop's closed form: the design tests of the module loop and of the car's marginal modes mean."""
+    from maglev_opt.jobs.tune import channel_closed_forms
     from maglev_opt.vehicle import channel_set
 
     module = channel_set(problem, structure="decentralized")
-    return module.with_gains([_module_closed_form(problem) if gains is None else gains], design)
-
-
-def _module_closed_form(problem):
-    from maglev_opt.design.analytic import closed_form_design
-    from maglev_opt.model.loop_model import loop_model
-
-    p = loop_model(problem).plant
-    return closed_form_design(p.mass, p.stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth).gains.vector
+    return module.with_gains([channel_closed_forms(problem, module)["module"].vector if gains is None else gains], design)
 
 
 def module_study(problem, gains=None, **options):
