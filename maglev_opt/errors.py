@@ -1,6 +1,26 @@
-"""Typed exceptions shared by every layer: bad input (exit 2) and design failures (exit 1)."""
+"""Typed exceptions shared by every layer: bad input (exit 2) and design failures (exit 1); anything else is a bug
+(exit 4, :func:`save_traceback`)."""
 
 from __future__ import annotations
+
+from pathlib import Path
+
+#: The exit code of an internal error (a bug, never a design failure): README, "Exit codes".
+EXIT_INTERNAL = 4
+
+
+def save_traceback(exc: BaseException, folder, name: str = "traceback.txt") -> Path | None:
+    """Write ``exc``'s whole traceback into ``folder``/``name``: the chain of causes too, so an error in a pool worker
+    brings the worker's own traceback (concurrent.futures attaches it as the cause). None if it cannot be written."""
+    import traceback
+
+    try:
+        path = Path(folder) / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(traceback.format_exception(exc)))
+        return path
+    except OSError:
+        return None
 
 
 class MaglevError(Exception):

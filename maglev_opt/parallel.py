@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 
-__all__ = ["die_with_parent", "fork_map", "in_worker", "kill_workers", "usable_cores"]
+__all__ = ["die_with_parent", "fork_map", "in_worker", "kill_workers", "single_threaded_blas", "usable_cores"]
 
 _PR_SET_PDEATHSIG = 1
 _IN_WORKER = False
@@ -40,6 +40,7 @@ def die_with_parent(parent: int) -> None:
     """
     global _IN_WORKER
     _IN_WORKER = True
+    single_threaded_blas()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
@@ -54,6 +55,35 @@ def die_with_parent(parent: int) -> None:
         threading.Thread(target=watch, daemon=True).start()
     if os.getppid() != parent:
         os._exit(1)
+
+
+_BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_", "openblas_set_num_threads")
+
+
+def single_threaded_blas() -> None:
+    """Limit every loaded OpenBLAS to one thread.
+
+    The matrices here are 3-30 states; measured on the 2-core machine with other
+    work running, OpenBLAS's threads spinning on them made scipy's expm 10x
+    slower (13 ms instead of 1 ms), and a module-loop tune's forked starts 1.5x
+    slower (and their rounding, so their path, depend on the thread count).
+    Workers are already one per core.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # for processes started from here
+    try:
+        with open("/proc/self/maps") as maps:
+            libs = {line.split()[-1] for line in maps if "openblas" in line.lower() and line.rstrip().endswith(".so")}
+    except OSError:
+        return
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            if hasattr(lib, name):
+                getattr(lib, name)(1)
+                break
 
 
 def in_worker() -> bool:

@@ -12,6 +12,7 @@ import dataclasses
 import difflib
 import hashlib
 import math
+import sys
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -102,8 +103,6 @@ KEY_RANGES: dict[str, Range] = {
     "scenarios.step.horizon": Range(1e-3, 3600.0, "1 ms to an hour"),
     "uncertainty.mass_min": Range(0.1, 10.0, "a tenth to ten times the nominal mass"),
     "uncertainty.mass_max": Range(0.1, 10.0, "a tenth to ten times the nominal mass"),
-    "tune.time_step": Range(1e-6, 0.1, "1 us to 100 ms: the NLP grid must resolve the coil, not the CPU clock"),
-    "tune.window": Range(1e-3, 100.0, "1 ms to 100 s"),
     "ride.monte_carlo_step": Range(1e-6, 1.0, "1 us to 1 s (the cost cap bounds steps per run as well)"),
     "ride.monte_carlo_duration": Range(1e-2, 3600.0, "10 ms to an hour"),
     "vehicle.horizon": Range(1e-3, 3600.0, "1 ms to an hour"),
@@ -261,7 +260,7 @@ def _feature_modules() -> list:
     from . import schema
 
     return [importlib.import_module(f"{schema.__name__}.{info.name}")
-            for info in sorted(pkgutil.iter_modules(schema.__path__), key=lambda i: i.name) if not info.name.startswith("_")]
+            for info in sorted(pkgutil.iter_modules(schema.__path__), key=lambda i: i.name) if info.name[0] != "_"]  # public ones
 
 
 #: Cross-checks of the feature sections, ``check(problem)`` raising ProblemError; run by parse_document.
@@ -485,7 +484,10 @@ def _parse_section(source: str, path: str, cls: type, table: dict) -> Any:
     if not isinstance(table, dict):
         raise ProblemError(source, path, "must be a table", f"write it as a [{path}] table")
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    retired = getattr(sys.modules.get(cls.__module__), "RETIRED", {}) if path == "tune" else {}
     for name in table:
+        if name in retired:
+            raise ProblemError(source, f"{path}.{name}", retired[name], "remove it")
         if name not in fields:
             hint = difflib.get_close_matches(name, fields, n=1)
             fix = f"did you mean {path}.{hint[0]}?" if hint else f"remove it; {path} takes {', '.join(fields)}"

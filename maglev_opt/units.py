@@ -129,7 +129,7 @@ def frequency_convention(quantity: pint.Quantity) -> str | None:
     only these two spellings say which.
     """
     names = quantity.units._units
-    if any(name.endswith("hertz") for name in names):
+    if any(unit == "hertz" for name in names for _, unit, _ in registry().parse_unit_name(name)):
         return "cycles" if len(names) == 1 and next(iter(names.values())) == 1 else None
     radians = registry().get_root_units(quantity.units)[1]._units.get("radian", 0)
     return "angle" if radians == 1 else None

@@ -7,11 +7,11 @@ all call :func:`margins` (``robustness`` is the same function) and
 
 Convention of :func:`margins`
 -----------------------------
-- Ms is the H-infinity norm of S = 1/(1+L) by Hamiltonian bisection (exact to
-  its bracket), not a grid maximum.
-- The margins come from a dense log grid (1e-2 .. 1e6 rad/s) with every crossing
-  refined by root finding, so the NLP's sampled frequency rows are checked by
-  something that does not share their discretization.
+- Ms is the largest local peak of |S| = 1/|1 + L(jw) e^{-jwT}|, every peak of a dense
+  scan refined by Newton's method (:mod:`.frequency`; the H-infinity norm by Hamiltonian
+  bisection, :mod:`.hinf`, agrees on rational loops: the tests hold them together).
+- The margins come from the same scan (log-spaced from 1e-2 rad/s, linear where the
+  delay turns the phase, to where |L| stays below 0.05) with every crossing refined.
 - The phase margin is unsigned: the angle from -1 to L(jw) at the gain crossover,
   pi - |arg L| in [0, pi], the smallest over all crossovers. The delay margin is
   the smallest positive extra delay that rotates a crossover onto -1 (it takes
@@ -33,7 +33,6 @@ import scipy.optimize
 from ..model.closed_loop import StateSpace
 from ..model.sampled import DiscreteStateSpace
 from ..results import si, units_of
-from .hinf import hinf_norm_result
 
 
 def sensitivity(loop: StateSpace) -> StateSpace:
@@ -60,28 +59,6 @@ def loop_response(loop: StateSpace, omega, delay: float = 0.0) -> np.ndarray:
     ``delay`` is an exact delay in series with the rational loop ``loop``."""
     omega = np.atleast_1d(np.asarray(omega, dtype=float))
     return frequency_response(loop, omega)[0, 0] * np.exp(-1j * omega * delay)
-
-
-def _point_response(loop: StateSpace, delay: float = 0.0):
-    """``w -> loop_response(loop, w, delay)[0]``, the same numbers bit for bit, for root finding at single frequencies.
-
-    The batched path's broadcasting and axis moves cost ~5x the solve itself at one frequency; the
-    operations on the numbers are the same (the delay factor is applied as a 1-element array, as there).
-    Values are remembered: the margins re-read L at every refined crossing.
-    """
-    A, C, D = loop.A, loop.C, loop.D
-    B = loop.B.astype(complex)
-    eye = np.eye(A.shape[0])
-    seen: dict[float, complex] = {}
-
-    def one(w: float) -> complex:
-        w = float(w)
-        if w not in seen:
-            omega = np.array([w])
-            seen[w] = ((C @ np.linalg.solve(1j * w * eye - A, B) + D)[0] * np.exp(-1j * omega * delay))[0]
-        return seen[w]
-
-    return one
 
 
 @dataclass(frozen=True)
@@ -118,26 +95,10 @@ def _refine_roots(f, omega: np.ndarray, values: np.ndarray) -> list[float]:
     return roots
 
 
-def _sup_sensitivity(loop: StateSpace, delay: float, omega: np.ndarray, L: np.ndarray, one=None) -> tuple[float, float]:
-    """max |1/(1 + L(jw) e^{-jwT})|: the largest local maxima of a dense grid refined by a bounded scalar search."""
-    one = one or _point_response(loop, delay)
-    s = 1.0 / np.abs(1.0 + L)
-    interior = np.nonzero((s[1:-1] >= s[:-2]) & (s[1:-1] >= s[2:]))[0] + 1
-    best_w, best = float(omega[int(np.argmax(s))]), float(np.max(s))
-    for k in sorted(interior, key=lambda j: -s[j])[:8]:
-        res = scipy.optimize.minimize_scalar(lambda w: -1.0 / abs(1.0 + one(w)),
-                                             bounds=(omega[k - 1], omega[k + 1]), method="bounded",
-                                             options={"xatol": 1e-10 * omega[k]})
-        if -res.fun > best:
-            best, best_w = float(-res.fun), float(res.x)
-    return best, best_w
-
-
 def _crossing_margins(one, omega: np.ndarray, L: np.ndarray, extra_phase_crossovers=()):
-    """Gain crossovers, phase and delay margins, phase crossovers and gain margins of a loop response.
+    """Gain crossovers, phase and delay margins, phase crossovers and gain margins of a discrete loop's response.
 
-    ``one(w)`` evaluates the loop at one frequency, ``L`` is it on the grid ``omega``; continuous and
-    discrete loops differ only in how ``one`` is computed (and the discrete one's Nyquist crossover).
+    ``one(w)`` evaluates the loop at one frequency, ``L`` is it on the grid ``omega``.
     Returns (crossings, phase_margin, w_pm, delay_margin, phase_crossovers, lower, upper).
     """
     crossings = _refine_roots(lambda w: abs(one(w)) - 1.0, omega, np.abs(L) - 1.0)
@@ -159,44 +120,20 @@ def _crossing_margins(one, omega: np.ndarray, L: np.ndarray, extra_phase_crossov
     return crossings, phase_margin, w_pm, delay_margin, phase_x, lower, upper
 
 
-def margins(loop: StateSpace, w_min: float = 1e-2, w_max: float = 1e6, points: int = 2500, delay: float = 0.0) -> Robustness:
+def margins(loop: StateSpace, w_min: float = 1e-2, w_max: float | None = None, delay: float = 0.0) -> Robustness:
     """Ms and every margin of a loop gain whose closed loop is stable (Nyquist: the caller checks stability).
 
-    The convention (absent margins, unsigned phase margin, Ms by the Hamiltonian)
-    is the module docstring's. With ``delay`` > 0 the loop is ``loop`` times the exact
-    e^{-sT}: Ms is then the largest peak of a dense grid (at most 0.05 rad of delay phase
-    between points) refined by bounded search, since the Hamiltonian needs a rational loop;
-    ``stable_with_delay`` says whether a crossover of ``loop`` reaches -1 within the delay.
+    The convention (absent margins, unsigned phase margin) is the module docstring's. With ``delay`` > 0 the loop is
+    ``loop`` times the exact e^{-sT}. Every figure is a feature of L(jw) e^{-jwT} found on a dense scan and refined
+    by Newton's method, its value by a direct complex solve (:mod:`.frequency`, the tuner's rows and the pure check
+    read the same); ``stable_with_delay`` says whether a crossover of ``loop`` reaches -1 within the delay.
     """
-    omega = np.logspace(math.log10(w_min), math.log10(w_max), points)
-    if delay > 0:
-        # The delay's phase turns by w T: sample it finely where |L| is not negligible (up to 200/T).
-        omega = np.union1d(omega, np.arange(0.05 / delay, 200.0 / delay, 0.05 / delay))
-    L = loop_response(loop, omega, delay)
-    one = _point_response(loop, delay)
-    if delay > 0:
-        ms, ms_w = _sup_sensitivity(loop, delay, omega, L, one)
-    else:
-        S = sensitivity(loop)
-        hinf = hinf_norm_result(S.A, S.B, S.C, S.D)
-        ms, ms_w = float(hinf.norm), float(hinf.peak_frequency)
+    from .frequency import LoopGains, features, margins_table
 
-    crossings, phase_margin, w_pm, delay_margin, phase_x, lower, upper = _crossing_margins(one, omega, L)
-    stable_with_delay = None
-    if delay > 0:
-        rational = loop_response(loop, np.array(crossings)) if crossings else np.array([])
-        stable_with_delay = bool(all((np.angle(r) + math.pi) % (2 * math.pi) / w > delay for r, w in zip(rational, crossings)))
-    # A feedthrough: L(j inf) = D; a negative D sits on the negative axis, reached at gain -1/D.
-    d = loop.D[0, 0]
-    if d < 0 or (d != 0 and delay > 0):  # behind a delay, L(j inf) = D e^{-jwT} passes the negative axis too
-        k = 1.0 / abs(d)
-        if k > 1:
-            upper = min(upper, k)
-        elif k < 1:
-            lower = max(lower, k)
-    return Robustness(ms, ms_w,
-                      float(lower), float(upper), float(phase_margin), float(w_pm), float(delay_margin),
-                      tuple(float(w) for w in crossings), tuple(float(w) for w in phase_x), float(delay), stable_with_delay)
+    r = margins_table(features(LoopGains.from_state_spaces([loop], delay), w_min=w_min, w_max=w_max), 1)[0]
+    return Robustness(r["Ms"], r["Ms_frequency"], r["gain_margin_lower"], r["gain_margin_upper"], r["phase_margin"],
+                      r["crossover_frequency"], r["delay_margin"], r["gain_crossovers"], r["phase_crossovers"], r["delay"],
+                      r["stable_with_delay"])
 
 
 def discrete_frequency_response(system: DiscreteStateSpace, omega: np.ndarray) -> np.ndarray:

@@ -12,12 +12,13 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-from ..errors import DesignFailure, MaglevError, OutputError, UsageError
+from .. import progress
+from ..errors import EXIT_INTERNAL, DesignFailure, MaglevError, OutputError, UsageError, save_traceback
 
 #: Exit codes (README, "Exit codes"): 0 done, 1 design failure, 2 bad input, 3 the work was done but its files could
-#: not be written (the JSON result is on stdout), 4 an internal error (a bug: one line, the traceback with
-#: MAGLEV_OPT_TRACEBACK=1), 128 + the signal when a signal stopped it (130 SIGINT, 143 SIGTERM).
-EXIT_INTERNAL = 4
+#: not be written (the JSON result is on stdout), 4 an internal error (a bug: one line, the whole traceback in
+#: --out's traceback.txt, or on stderr with MAGLEV_OPT_TRACEBACK=1), 128 + the signal when a signal stopped it
+#: (130 SIGINT, 143 SIGTERM).
 
 #: Sub-commands in the order ``--help`` lists them; each module has add_parser(sub, add_problem_arguments).
 COMMAND_ORDER = ("run", "analytic", "tune", "certify", "vehicle", "sweep", "keys")
@@ -51,6 +52,7 @@ def add_problem_arguments(parser: argparse.ArgumentParser, *, default_problem: s
                         help='override a problem key, e.g. --set plant.mass="3000 slug" (repeatable)')
     parser.add_argument("--json", action="store_true", help="print one JSON object (SI units) on stdout")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write summary.json and figures into DIR")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr (errors and failures still print)")
 
 
 def dumps(result: dict) -> str:
@@ -210,6 +212,8 @@ def _main(argv: list[str] | None) -> int:
                 check_out(args.out)
                 if command != "run":  # a run keeps its own record, stage by stage (jobs/run.py)
                     scope.enter_context(on_interrupt(_interrupted_record(args.out, command)))
+            # Progress bars on stderr for work over about 2 s (maglev_opt.progress); run draws its own stage lines.
+            scope.enter_context(progress.reporting(enabled=not getattr(args, "quiet", False) and command != "run"))
             return int(args.handler(args) or 0)
     except DesignFailure as exc:
         # Nothing computed is lost: the partial result goes where the full one would have.
@@ -251,8 +255,10 @@ def _main(argv: list[str] | None) -> int:
         import traceback
 
         where = traceback.extract_tb(exc.__traceback__)[-1]
+        saved = save_traceback(exc, args.out) if getattr(args, "out", None) is not None else None
+        shown = f"the traceback is in {saved}" if saved else "MAGLEV_OPT_TRACEBACK=1 shows the traceback"
         print(f"maglev-opt: internal error: {type(exc).__name__}: {exc} (at {Path(where.filename).name}:{where.lineno}); "
-              "fix: report it with the command line (MAGLEV_OPT_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+              f"fix: report it with the command line ({shown})", file=sys.stderr)
         return EXIT_INTERNAL
 
 

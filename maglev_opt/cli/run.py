@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 from ..display import table
 from ..errors import OutputError
 from .sweep import add_sweep_arguments
@@ -20,7 +22,7 @@ def add_parser(sub, add_problem_arguments) -> None:
 
 
 def run(args) -> int:
-    from ..jobs.run import SweepOptions
+    from ..jobs.run import Progress, SweepOptions
     from ..report.run_figures import run_driver
     from .main import check_out, dumps, load_study_problem, out_dir
 
@@ -28,7 +30,8 @@ def run(args) -> int:
     problem = load_study_problem(args)
     out = out_dir(args, problem)
     check_out(out)
-    study = run_driver(problem, out, sweep=options)
+    quiet = Progress(problem.name, io.StringIO()) if args.quiet else None  # the stage lines kept from the terminal
+    study = run_driver(problem, out, sweep=options, progress=quiet)
     try:
         result = study.run()
     except OSError as exc:  # the directory became unwritable mid-run: what the stages computed goes to stdout

@@ -34,21 +34,14 @@ def run(args) -> int:
     problem = load_study_problem(args)
     out = out_dir(args, problem)
     check_out(out)
-    bar = None
-    if sys.stderr.isatty() and not args.json:
-        from tqdm import tqdm
+    from .. import progress
+    from ..sweep import sweep_grid
 
-        tqdm.monitor_interval = 0  # no monitor thread: the local pool forks
-        from ..sweep import sweep_grid
-
-        bar = tqdm(total=sweep_grid(problem).size, unit="pt", file=sys.stderr, desc=problem.name)
-    try:
+    # Points done with an ETA on stderr (after about 2 s; --quiet silences it).
+    with progress.board(f"sweep {problem.name}", sweep_grid(problem).size, "pt") as bar:
         result = run_sweep(problem, out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                           resume=args.resume, progress=bar.update if bar is not None else None, plots=heatmaps,
+                           resume=args.resume, progress=bar.advance, plots=heatmaps,
                            notify=lambda line: print(f"maglev-opt sweep: {problem.name}: {line}", file=sys.stderr, flush=True))
-    finally:
-        if bar is not None:
-            bar.close()
     summary = result.to_dict()
     try:
         (out / "summary.json").write_text(json.dumps(finite(summary), indent=2) + "\n")

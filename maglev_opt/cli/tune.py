@@ -7,11 +7,11 @@ import math
 from ..display import Display, limit_value, table
 from ..errors import DesignFailure
 
-# The job (CasADi, IPOPT) is imported in the handler: building the parser (--help) imports no numerics.
+# The job (CasADi, SLSQP) is imported in the handler: building the parser (--help) imports no numerics.
 
 
 def add_parser(sub, add_problem_arguments) -> None:
-    p = sub.add_parser("tune", help="optimal gains under gap, coil-current and robustness limits (CasADi + IPOPT)")
+    p = sub.add_parser("tune", help="optimal gains under gap, coil-current and robustness limits (CasADi + SLSQP on the peaks)")
     add_problem_arguments(p)
     p.set_defaults(handler=run)
 
@@ -27,43 +27,58 @@ def run(args) -> int:
         # The figures are the lead channel's loop: the module loop, or heave (the loop the gust and the uniform guideway reach).
         shown = result.results[result.controller.lead]
         write_outputs(args.out, out, problem, lambda d: write_figures(d, problem, study.tuner, shown, study.analytic))
+    if not args.json:
+        # A failing tune prints the same report: its least-violating design and the limits that fight, in display units.
+        print(study_report(problem, study))
+    elif result.ok:
+        print(dumps(out))
     if not result.ok:
         raise DesignFailure(f"tuning {result.status.value}: " + (violations(result) or result.solver.get("return_status", "")), out)
-    if args.json:
-        print(dumps(out))
-    elif len(result.channels) > 1:
-        print(f"maglev-opt tune: {problem.name}: {result.controller.structure} controller, {result.status.value}")
-        for channel, r in zip(result.channels, result.results):
-            closed = {"gains": study.channel_closed_forms[channel.name].to_dict()}  # the closed form at the channel's plant
-            print(f"\nchannel {channel.name} (mass factor {channel.mode.mass_factor:.4g}):\n"
-                  + text_report(problem, r, closed, study.channel_checks[channel.name]))
-    else:
-        print(text_report(problem, result.results[0], study.analytic, study.analytic_check))
     return 0
 
 
+def study_report(problem, study) -> str:
+    """Every channel's :func:`text_report` (one for a single loop)."""
+    result = study.result
+    if len(result.channels) == 1:
+        return text_report(problem, result.results[0], study.analytic, study.analytic_check)
+    parts = [f"maglev-opt tune: {problem.name}: {result.controller.structure} controller, {result.status.value}"]
+    for channel, r in zip(result.channels, result.results):
+        closed = {"gains": study.channel_closed_forms[channel.name].to_dict()}  # the closed form at the channel's plant
+        parts.append(f"\nchannel {channel.name} (mass factor {channel.mode.mass_factor:.4g}):\n"
+                     + text_report(problem, r, closed, study.channel_checks[channel.name]))
+    return "\n".join(parts)
+
+
 def text_report(problem, result, analytic: dict, analytic_check: list | None) -> str:
-    """The tuned gains, every limit (tuned and closed form, from the Limit objects) and the solver, in display units."""
+    """The tuned gains, every limit (tuned and closed form, from the Limit objects) and the solver, in display units.
+    A tune without a verified design shows its least-violating one, and names the limits that fight."""
     show = Display(problem.display)
     g, a = result.gains, analytic["gains"]
     lines = [f"maglev-opt tune: {problem.name} ({problem.mode} mode): {result.status.value}"]
+    if g is None:
+        return "\n".join(lines + [f"note: {m}" for m in result.messages])
+    least = result.solver.get("least_violation")
+    if least is not None:
+        lines.append(f"no design meets every limit; the least-violating one (largest normalized violation "
+                     f"{least['least_max_normalized_violation']:.3g}), and the limits that fight there: "
+                     + ", ".join(least["binding_limits"]))
     rows = [("Ka", f"{g.Ka:.6g} s^2   (closed form {a['Ka']:.6g} s^2)"), ("Kv", f"{g.Kv:.6g} s   (closed form {a['Kv']:.6g} s)"),
             ("Ki", f"{g.Ki:.6g} 1/s   (closed form {a['Ki']:.6g} 1/s)"), ("Kf", f"{show.kf(g.Kf)}   (closed form {show.kf(a['Kf'])})")]
     if g.omega_z is not None:
         rows.append(("wz", f"{g.omega_z:.6g} rad/s   (closed form {a['omega_z']:.6g} rad/s)"))
-    lines.append(table(rows, "Gains"))
-    closed = {c.name: c for c in (analytic_check or [])}
+    lines.append(table(rows, "Gains" if result.ok else "Gains (not a verified design)"))
+    closed = {c.key: c for c in (analytic_check or [])}
     limit_rows = []
     for c in result.constraints:
         text = f"{limit_value(c.value, c.unit, show)} vs bound {limit_value(c.bound, c.unit, show)}"
-        if c.nlp_value is not None and c.name.startswith("peak"):
-            text += f" (NLP grid {limit_value(c.nlp_value, c.unit, show)})"
         if c.margin_to_bound is not None:
             # Signed, so a limit 1e-5 past its bound shows as past it whatever the rounding of the values.
             text += f"  margin {100 * c.margin_to_bound:+.3g} %"
         text += "  [active]" if c.active else ""
-        if c.name in closed:
-            cf = closed[c.name]
+        text += "" if c.satisfied else "  VIOLATED"
+        if c.key in closed:
+            cf = closed[c.key]
             text += f";  closed form {limit_value(cf.value, cf.unit, show)}" + ("" if cf.satisfied else " BREAKS IT")
         limit_rows.append((c.name, text))
     lines.append(table(limit_rows, "Limits (independent check, worst model of the set)"))
@@ -75,9 +90,14 @@ def text_report(problem, result, analytic: dict, analytic_check: list | None) ->
                             ("delay model", "exact e^{-sT}" if r.get("delay") else "no delay")], "Robustness (worst model)"))
     s = result.solver
     if "rounds" in s:
-        lines.append(table([("IPOPT", f"{s['return_status']}, {s['iterations']} iterations in {s['rounds']} active-set rounds, "
-                                      f"{s['solve_time_s']:.3g} s (build {s['build_time_s']:.3g} s)"),
-                            ("rows", f"{s['rows']} imposed of {s['candidate_rows']} candidates")], "Solver"))
+        rows = [("SLSQP", f"{s['return_status']}, {s['iterations']} iterations in {s['rounds']} round(s) of rows, "
+                          f"{s.get('wall_time_s', s['solve_time_s']):.3g} s in all")]
+        ms = s.get("multistart")
+        if ms:
+            rows.append(("multistart", f"{ms['starts']} starts from a screen of {ms['screen']['screened']} designs; "
+                                       f"{ms['reached_best']} reached the best, {ms['distinct_optima']} distinct optim"
+                                       f"{'um' if ms['distinct_optima'] == 1 else 'a'}"))
+        lines.append(table(rows, "Solver"))
     lines += [f"note: {m}" for m in result.messages]
     return "\n".join(lines)
 

@@ -13,13 +13,14 @@ import dataclasses
 
 import numpy as np
 
+from ..analysis.check import Posing
 from ..analysis.responses import worksheet_scenarios
 from ..analysis.sampled import linear_sampled_outputs
 from ..model.loop_model import loop_model
 from ..model.sampled import sampled_loop
 from ..model.uncertainty import UncertaintyBox, mode_models, model_set
 from ..problem import Problem
-from ..results import Limit
+from ..results import Limit, LimitKey
 from .digital import digital_law, loop_margins
 
 #: The sample rates of :func:`sample_rate_sweep` (Hz).
@@ -27,7 +28,7 @@ SWEEP_RATES_HZ = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0, 5000.0, 6000.0
 
 
 def limit_values(problem: Problem, rob: dict, peaks: dict) -> list[tuple]:
-    """(name, value, bound, sense, unit) on one sampled loop: Ms, the margins, coil, gap and superconducting ramp rate.
+    """(key, value, bound, sense, unit) on one sampled loop: Ms, the margins, coil, gap and superconducting ramp rate.
 
     Not evaluated here: the damping minimum and decay rate (pole figures of the continuous loop; the sampled
     loop's stability is the spectral-radius row).
@@ -35,27 +36,27 @@ def limit_values(problem: Problem, rob: dict, peaks: dict) -> list[tuple]:
     c = problem.section("constraints")
     rows = []
 
-    def add(name, value, bound, sense, unit):
+    def add(key, value, bound, sense, unit):
         if bound and value is not None:
-            rows.append((name, value, bound, sense, unit))
+            rows.append((key, value, bound, sense, unit))
 
     if rob:
-        add("Ms", rob["Ms"], c.max_sensitivity, "upper", "1")
-        add("phase margin", rob["phase_margin"], c.phase_margin, "lower", "rad")
-        add("delay margin", rob["delay_margin"], c.delay_margin, "lower", "s")
-        add("upper gain margin", rob["gain_margin_upper"], c.gain_margin_upper, "lower", "1")
-        add("lower gain margin", rob["gain_margin_lower"], c.gain_margin_lower, "upper", "1")
+        add(LimitKey("Ms"), rob["Ms"], c.max_sensitivity, "upper", "1")
+        add(LimitKey("phase_margin"), rob["phase_margin"], c.phase_margin, "lower", "rad")
+        add(LimitKey("delay_margin"), rob["delay_margin"], c.delay_margin, "lower", "s")
+        add(LimitKey("gain_margin_upper"), rob["gain_margin_upper"], c.gain_margin_upper, "lower", "1")
+        add(LimitKey("gain_margin_lower"), rob["gain_margin_lower"], c.gain_margin_lower, "upper", "1")
     if c.coil_limit_scenarios == "all":
         for name, p in peaks.items():
             # the coil current of the unsaturated loop, the quantity the continuous tuner limits: within it, nothing saturates
-            add(f"peak coil current, {name}", p["peak_coil_current_linear"], problem.limits.coil_ampere_turns, "upper", "A")
+            add(LimitKey("coil_current", name), p["peak_coil_current_linear"], problem.limits.coil_ampere_turns, "upper", "A")
     ramp = problem.limits.superconductor_ramp_rate
     for name, p in peaks.items():
         if "peak_sc_ramp_rate" in p:
-            add(f"peak superconductor ramp rate, {name}", p["peak_sc_ramp_rate"], ramp, "upper", "A/s")
+            add(LimitKey("sc_ramp_rate", name), p["peak_sc_ramp_rate"], ramp, "upper", "A/s")
     for name, bound in (("gust", c.gust_gap), ("descent", c.descent_gap), ("step", c.step_gap), ("combined", c.combined_gap)):
         if name in peaks:
-            add(f"peak gap error, {name}", peaks[name]["peak_gap_error"], bound, "upper", "m")
+            add(LimitKey("gap_error", name), peaks[name]["peak_gap_error"], bound, "upper", "m")
     return rows
 
 
@@ -74,7 +75,7 @@ def discrete_check(problem: Problem, gains, sample_rate_hz: float, crossover: fl
     ctrl = problem.section("controller")
     box = UncertaintyBox.from_uncertainty(problem.section("uncertainty"), coil_lag=model.structure.coil_lag)
     scenarios = worksheet_scenarios(problem)
-    worst: dict[str, tuple] = {}
+    worst: dict[LimitKey, tuple] = {}
     radius, radius_model = 0.0, 0
     mode = None if channel is None else channel.mode
     factors = model_set(box) if mode is None else mode_models(box, mode.mass_factor, mode.passive_stiffness, mode.load_scale)
@@ -97,23 +98,20 @@ def discrete_check(problem: Problem, gains, sample_rate_hz: float, crossover: fl
                            "peak_coil_current_linear": max(float(np.max(np.abs(y[:, 1]))) for y in ys),
                            # the held superconducting command's increment over one period
                            "peak_sc_ramp_rate": max(float(np.max(np.abs(np.diff(y[:, 2])))) for y in ys) / loop.period}
-        for name, value, bound, sense, unit in limit_values(problem, rob, peaks):
-            old = worst.get(name)
+        for key, value, bound, sense, unit in limit_values(problem, rob, peaks):
+            old = worst.get(key)
             if old is None or (value > old[1] if sense == "upper" else value < old[1]):
-                worst[name] = (i, value, bound, sense, unit)
-    rows = [Limit.check("spectral_radius", radius, 1.0, "upper", "1", strict=True, model=radius_model).to_dict()]
+                worst[key] = (i, value, bound, sense, unit)
+    rows = [Limit.check(LimitKey("spectral_radius"), radius, 1.0, "upper", "1", strict=True, model=radius_model).to_dict()]
     if radius < 1:
-        rows += [Limit.check(name, v, b, sense, unit, model=i).to_dict() for name, (i, v, b, sense, unit) in worst.items()]
+        rows += [Limit.check(key, v, b, sense, unit, model=i).to_dict() for key, (i, v, b, sense, unit) in worst.items()]
     return rows
 
 
 def continuous_check(problem: Problem, gains, mode=None) -> list[dict]:
-    """The tuner's independent check of the continuous loop (a modal channel's ``mode``: that channel's tuner), every
-    limit decided here with no tolerance, rows as ``Limit.to_dict``."""
-    from .tuning import Tuner
-
-    return [Limit.check(c.name, c.value, c.bound, c.sense, c.unit, model=c.model).to_dict()
-            for c in Tuner(problem, channel=mode).check(gains)]
+    """The pure check of the continuous loop (a modal channel's ``mode``: that channel's posing), every limit with its
+    value's stated accuracy to spare, rows as ``Limit.to_dict``."""
+    return [c.to_dict() for c in Posing.of(problem, channel=mode).check(gains).limits]
 
 
 def channel_rate_sweep(problem: Problem, gains, crossover: float | None, rates=None, *, channel=None) -> dict:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 from ..model.loop_model import LoopModel, loop_model
 from ..problem import Problem
+from ..results import channel_row, row_key
 from .digital_controller import digital_loop
 from .tuning import Tuner, tightened_factor, tuning_leads
 
@@ -85,9 +86,9 @@ def worst_sampled_margin(limits: list[dict]) -> tuple[str | None, float | None]:
     return worst_name, (None if worst_name is None else worst)
 
 
-def _tightened(scale: dict[str, float], missed: list[dict], posed: dict, backoff: float) -> dict[str, float]:
-    """The NLP's bound factors (limit name -> factor in (0, 1], as ``Tuner.solve(bound_scale=...)`` takes them) after
-    the sampled loop missed the rows ``missed``; ``posed`` holds the NLP's limits at the same gains, by name.
+def _tightened(scale: dict, missed: list[dict], posed: dict, backoff: float) -> dict:
+    """The NLP's bound factors (LimitKey -> factor in (0, 1], as ``Tuner.solve(bound_scale=...)`` takes them) after
+    the sampled loop missed the rows ``missed``; ``posed`` holds the NLP's limits at the same gains, by key.
 
     The NLP holds its own figure n to f * bound (upper; lower: bound / f) and the sampled loop reads s where the NLP
     reads n: the NLP is optimistic by r = n / s (upper; lower: s / n), so f = (1 - backoff) r puts the sampled value
@@ -97,14 +98,15 @@ def _tightened(scale: dict[str, float], missed: list[dict], posed: dict, backoff
     """
     out = dict(scale)
     for row in missed:
-        limit = posed.get(row["name"])
+        key = row_key(row)
+        limit = posed.get(key)
         sampled, bound = row["value"], row["bound"]
         if limit is None or not (math.isfinite(sampled) and sampled > 0):
             continue
         nlp = limit.nlp_value if limit.nlp_value is not None else limit.value
         if not (nlp is not None and math.isfinite(nlp) and nlp > 0):
             continue
-        out[row["name"]] = tightened_factor(nlp, sampled, bound, row["sense"], out.get(row["name"], 1.0), backoff)
+        out[key] = tightened_factor(nlp, sampled, bound, row["sense"], out.get(key, 1.0), backoff)
     return out
 
 
@@ -121,7 +123,7 @@ def tune_against_sampled_loop(tuner, first, sampled_limits: Callable[[list[float
     A limit the NLP does not pose (the sampled loop's spectral radius) cannot be tightened directly; when only such
     limits miss, the loop stops and says so.
     """
-    scale: dict[str, float] = {}
+    scale: dict = {}
     result, history, candidates = first, [], []
     stop = f"iteration cap reached ({iterations} re-solves)"
     for k in range(iterations + 1):
@@ -140,7 +142,7 @@ def tune_against_sampled_loop(tuner, first, sampled_limits: Callable[[list[float
         if not missed:
             stop = "every limit met on the sampled loop"
             break
-        posed = {c.name: c for c in result.constraints}
+        posed = {c.key: c for c in result.constraints}
         new_scale = _tightened(scale, missed, posed, backoff)
         if new_scale == scale:
             stop = f"no limit the NLP poses can be tightened for {', '.join(r['name'] for r in missed)}"
@@ -161,11 +163,12 @@ def _margin_key(rows: list[dict]) -> float:
     return math.inf if margin is None else margin
 
 
-def _nlp_bounds(scale: dict[str, float], rows: list[dict]) -> dict:
-    """Each tightened limit's bound as the NLP holds it, in the limit's own unit, next to the limit and the factor."""
+def _nlp_bounds(scale: dict, rows: list[dict]) -> dict:
+    """Each tightened limit's bound as the NLP holds it, in the limit's own unit, next to the limit and the factor (by
+    the limit's name, for the JSON)."""
     out = {}
     for row in rows:
-        factor = scale.get(row["name"])
+        factor = scale.get(row_key(row))
         if factor is not None:
             held = row["bound"] * factor if row["sense"] == "upper" else row["bound"] / factor
             out[row["name"]] = {"factor": factor, "bound": row["bound"], "nlp_bound": held, "sense": row["sense"], "unit": row["unit"]}
@@ -254,7 +257,7 @@ def sampled_tuning_design(problem: Problem, tunings: list[SampledTuning], sample
         entry.update(gains=t.gains, limits=t.limits, tuner_status=t.tuner_status, iterations=t.iterations,
                      chosen_iteration=t.chosen_iteration, stop_reason=t.stop_reason)
     else:
-        entry.update(gains=[t.gains for t in tunings], limits=[dict(r, name=f"{n}: {r['name']}") for n, t in zip(names, tunings) for r in t.limits],
+        entry.update(gains=[t.gains for t in tunings], limits=[channel_row(r, n) for n, t in zip(names, tunings) for r in t.limits],
                      # "optimal" when every channel's NLP is, else the channels whose NLP is not, each with its status
                      tuner_status="; ".join(f"{n}: {t.tuner_status}" for n, t in zip(names, tunings) if t.tuner_status != "optimal") or "optimal",
                      iterations={n: t.iterations for n, t in zip(names, tunings)},

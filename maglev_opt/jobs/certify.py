@@ -443,6 +443,9 @@ def certify_controller(problem: Problem, controller: Controller, *, model: LoopM
     from .designs import channel_loops
     from .run_result import DesignCertificate
 
+    # In this process, one channel after another: Clarabel's factorization runs on a Rayon thread pool, and a pool a
+    # process started before a fork deadlocks its forked children (measured: the Transrapid's certificate stage hung
+    # in faer's parallel LDL^T in both workers).
     loops = {label: certificate_study(problem, g, design=label, model=m)
              for label, m, g in channel_loops(controller, model or loop_model(problem))}
     return DesignCertificate(loops, next(iter(loops)) if len(loops) == 1 else None)

@@ -18,8 +18,6 @@ from ..errors import ProblemError
 #: Samples of the exact responses of one design (all scenarios together); each sample holds the loop's
 #: states, inputs and outputs (about 190 bytes measured on the worksheet loop), so 2e6 is under 0.4 GB.
 RESPONSE_SAMPLES_CAP = 2_000_000
-#: Steps of the tuner's exact FOH time grid (the default grid has 148); the NLP's rows grow with it.
-TUNER_STEPS_CAP = 2_000
 #: Steps of one Monte Carlo realization (a Python loop over steps) and steps times realizations.
 MONTE_CARLO_STEPS_CAP = 200_000
 MONTE_CARLO_WORK_CAP = 40_000_000
@@ -57,21 +55,6 @@ def response_samples(horizons: dict[str, float]) -> int:
     return sum(max(minimum, math.ceil(h * rate)) + 1 for h in horizons.values())
 
 
-def tuner_steps(problem) -> int:
-    """Steps of the tuner's time grid, from the tuner's own grid function."""
-    from ..design.tuning_rows import time_grid
-
-    spec = problem.tune
-    if spec.segment_ratio == 1:  # a uniform grid: its count is window / step, without building millions of segments
-        return math.ceil(spec.window / spec.time_step)
-    steps = 0
-    for _, n in time_grid(spec.time_step, spec.window, spec.segment_steps, spec.segment_ratio):
-        steps += n
-        if steps > TUNER_STEPS_CAP:  # a 1e-6 s step over a long window would take long just to count
-            break
-    return steps
-
-
 def estimates(problem) -> list[Cost]:
     """Every simulation's cost estimate for ``problem`` (the study of ``maglev-opt run``, which covers each command)."""
     sc = problem.scenarios
@@ -81,8 +64,6 @@ def estimates(problem) -> list[Cost]:
     longest = max(horizons, key=horizons.get)
     costs = [Cost("samples of the exact responses of one design", response_samples({**horizons, "combined": combined}),
                   RESPONSE_SAMPLES_CAP, longest, f"shorten {longest} (2000 samples per second of every scenario)")]
-    costs.append(Cost("steps of the tuner's time grid", tuner_steps(problem), TUNER_STEPS_CAP, "tune.time_step",
-                      "give a coarser tune.time_step, a larger tune.segment_ratio or a shorter tune.window"))
     veh = problem.vehicle
     # Counted at simulate()'s default rate: an upper bound, the vehicle study samples at a quarter of it.
     costs.append(Cost("samples of the vehicle responses of one design", response_samples(

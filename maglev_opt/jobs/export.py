@@ -35,7 +35,7 @@ from ..design.sampled_tuning import sampled_tuning_design, tune_for_sampling
 from ..model.loop_model import loop_model
 from ..model.sampled import SAMPLED_OUTPUT_NAMES
 from ..problem import Problem
-from ..results import finite
+from ..results import channel_row, finite
 from ..vehicle import Controller
 from .anti_windup import loop_anti_windup
 from .export_car import car_host_proof, car_study
@@ -252,7 +252,7 @@ def _named(names: list[str], rows: list[list[dict]]) -> list[dict]:
     """Every channel's limit rows, named "<channel>: <limit>" when there are several channels."""
     if len(names) == 1:
         return list(rows[0])
-    return [dict(r, name=f"{n}: {r['name']}") for n, channel_rows in zip(names, rows) for r in channel_rows]
+    return [channel_row(r, n) for n, channel_rows in zip(names, rows) for r in channel_rows]
 
 
 def _sampling_message(problem: Problem) -> str:

@@ -18,7 +18,7 @@ from ..codegen import HOST_TOLERANCE, c_step, compile_host, relative_error
 from ..model.loop_model import loop_model
 from ..model.sampled import VehicleLaw
 from ..problem import Problem
-from ..results import Limit
+from ..results import Limit, LimitKey
 from .anti_windup import anti_windup_scenario, saturating_step
 
 #: The car's small-signal check: the nonlinear car with the discrete law against the linear sampled-data car on the
@@ -69,23 +69,23 @@ def _car_limits(problem: Problem, model_name: str, entry: dict, scenario: str, n
     coil = problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0
     rows = []
 
-    def worst(name, values, bound, unit, sense="upper", strict=False):
+    def worst(kind, values, bound, unit, sense="upper", strict=False):
         i = int(np.argmax(values) if sense == "upper" else np.argmin(values))
-        rows.append(dict(Limit.check(f"car ({model_name}): {name}, {scenario}, module {i + 1}", float(values[i]), bound, sense, unit,
-                                     strict=strict, active=False).to_dict(),
+        key = LimitKey(kind, scenario, module=i + 1, car=model_name)
+        rows.append(dict(Limit.check(key, float(values[i]), bound, sense, unit, strict=strict, active=False).to_dict(),
                          scenario=scenario, module=i + 1, car_model=model_name, delay_model=CAR_DELAY_MODEL))
 
     if gap_bound > 0:
-        worst("peak gap error", entry["peak_gap_error"], gap_bound, "m")
+        worst("gap_error", entry["peak_gap_error"], gap_bound, "m")
     if coil > 0:
         # the coil's ampere-turns with the law unsaturated, the quantity the tuner, the vehicle stage and the sampled loop's
         # check limit (the saturating law's are clipped by construction); whether a module's command reached the limit
         # (the law saturated) is the entry's "saturated"
-        worst("peak coil current (unsaturated law)", entry["peak_coil_current_unsaturated"], coil, "A")
+        worst("coil_current_unsaturated", entry["peak_coil_current_unsaturated"], coil, "A")
     if problem.limits.superconductor_ramp_rate > 0:
-        worst("peak superconductor ramp rate", entry["peak_sc_ramp_rate"], problem.limits.superconductor_ramp_rate, "A/s")
+        worst("sc_ramp_rate", entry["peak_sc_ramp_rate"], problem.limits.superconductor_ramp_rate, "A/s")
     if entry.get("min_gap") is not None and nominal_gap is not None:
-        worst("smallest air gap", entry["min_gap"], CONTACT * nominal_gap, "m", sense="lower", strict=True)
+        worst("smallest_gap", entry["min_gap"], CONTACT * nominal_gap, "m", sense="lower", strict=True)
     return rows
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from ..analysis.evaluate import evaluate_design
 from ..analysis.responses import worksheet_scenarios
-from ..errors import MaglevError, ProblemError
+from ..errors import EXIT_INTERNAL, MaglevError, ProblemError, save_traceback
 from ..interrupts import on_interrupt, stage
 from ..problem import Problem
 from ..results import finite
@@ -321,7 +321,9 @@ class RunStudy:
             self._interrupted(name, signal.SIGINT)
             raise
         except Exception as exc:  # a crash in one stage (or in drawing it) must not lose the others' results
-            status, message, code = "error", f"{type(exc).__name__}: {exc}", 1
+            # A bug, never a design failure: exit 4, and the whole traceback (a pool worker's included) in a file.
+            saved = save_traceback(exc, self.out, f"traceback-{name}.txt")
+            status, message, code = "error", f"{type(exc).__name__}: {exc}" + (f" (traceback: {saved.name})" if saved else ""), EXIT_INTERNAL
             trace = tuple(traceback.format_exc(limit=6).splitlines()[-12:])
         self._running = None
         self.result.stages[name] = StageRecord(status, message, code, self.progress.done(status, message), trace)

@@ -19,6 +19,7 @@ from typing import Any
 from ..analysis.evaluate import DesignEvaluation
 from ..analysis.responses import SCENARIO_UNITS
 from ..analysis.robustness import ROBUSTNESS_UNITS
+from ..errors import EXIT_INTERNAL
 from ..model.loop_model import CORRECTIONS, VEHICLE_CORRECTIONS, WORKSHEET_SLIPS
 from ..problem import Problem
 from ..results import RATE, si
@@ -45,7 +46,7 @@ def summary_units() -> dict:
                  "constraints": "value and bound in the SI unit of each limit (m, A, rad, s, 1)",
                  "robustness": ROBUSTNESS_UNITS, "models": "factors 1; peaks m and A; robustness as in tune.robustness",
                  "nominal": {"closed_loop_poles": "rad/s", "spectral_abscissa": RATE, "scenarios": SCENARIO_UNITS},
-                 "solver": {"solve_time_s": "s", "build_time_s": "s"}},
+                 "solver": {"solve_time_s": "s", "build_time_s": "s", "wall_time_s": "s"}},
         "robustness": ROBUSTNESS_UNITS,
         "certificate": {"decay_rate": RATE, "spectral_abscissa": RATE, "lmi_decay_rate": RATE,
                         "hinf": {"gust_to_gap": "m/N", "guideway_to_coil": "A/m"}, "solver": {"time_s": "s"}},
@@ -130,20 +131,23 @@ class StageRecord:
 class RunVerdict:
     """The run's status and exit code, decided here from its stage records and nowhere else."""
 
-    status: str  # verified | design_failure | interrupted | running
+    status: str  # verified | design_failure | error | interrupted | running
     exit_code: int | None
     complete: bool
 
     @classmethod
     def of(cls, stages: dict[str, StageRecord]) -> RunVerdict:
-        """Every stage ran: the worst stage's exit code (0 verified, else design_failure); a stage a signal stopped:
-        interrupted with its code (130 SIGINT, 143 SIGTERM); otherwise (stages missing after a crash) interrupted, 1."""
+        """Every stage ran: verified (0), else ``error`` (exit 4) if a stage crashed (a bug is never a design failure),
+        else design_failure with the worst stage's exit code; a stage a signal stopped: interrupted with its code
+        (130 SIGINT, 143 SIGTERM); otherwise (stages missing after a crash) interrupted, 1."""
         stopped = [s for s in stages.values() if s.status == INTERRUPTED]
         if stopped:
             return cls("interrupted", stopped[0].exit_code, False)
         complete = tuple(stages) == STAGES
         if not complete:
             return cls("interrupted", 1, False)
+        if any(s.status == "error" for s in stages.values()):
+            return cls("error", EXIT_INTERNAL, True)
         code = max((s.exit_code for s in stages.values()), default=0)
         return cls("verified" if code == 0 else "design_failure", code, True)
 

@@ -6,10 +6,11 @@ import dataclasses
 import functools
 from dataclasses import dataclass
 
+from .. import progress
 from ..design.tuning import Tuner, TuneResult, TuneStatus, tuning_leads
+from ..model.channels import Controller
 from ..problem import Problem
 from ..results import Limit
-from ..vehicle import Controller
 from .analytic import analytic_study, units_map
 
 __all__ = ["ControllerTuneResult", "TuneStudy", "channel_closed_forms", "tune_controller", "tune_study", "tuned_design", "violations"]
@@ -195,7 +196,7 @@ class ControllerTuneResult:
             return list(self.results[0].constraints)
         out, offset = [], 0
         for ch, r in zip(self.channels, self.results):
-            out += [dataclasses.replace(c, name=f"{ch.name}: {c.name}", model=c.model + offset) for c in r.constraints]
+            out += [dataclasses.replace(c.with_key(c.key.replace(channel=ch.name)), model=c.model + offset) for c in r.constraints]
             offset += len(r.models)
         return out
 
@@ -270,19 +271,26 @@ def tune_controller(problem: Problem, *, check_closed_forms: bool = False) -> Co
     def tune_channel(channel, warm=None):
         tuner = Tuner(problem, **channel.tuner_options)
         built[channel.name] = tuner
-        result = tuner.solve(warm_start=warm)
+        say = functools.partial(bar.event, channel.name)
+        result = tuner.solve(warm_start=warm, progress=say)
         warmed = warm is not None and result.ok
         if warm is not None and not result.ok:
-            result = tuner.solve()  # the warm start did not carry over: its own multistart, as every other channel
-        return result, (tuner.check(closed[channel.name].vector) if check_closed_forms else None), warmed
+            result = tuner.solve(progress=say)  # the warm start did not carry over: its own multistart, as every other channel
+        bar.finished(channel.name, result.status.value)
+        return result, (list(tuner.posing.check(closed[channel.name].vector).limits) if check_closed_forms else None), warmed
+
+    # Every channel's solve needs scipy.optimize (SLSQP, NNLS, HiGHS; 0.2-0.3 s to import): once here, before the
+    # channels fork, not in each worker.
+    import scipy.optimize  # noqa: F401
 
     leads = sorted(set(lead_of))
-    outcomes = dict(zip(leads, fork_map(tune_channel, [channels[i] for i in leads])))
-    followers = [i for i in range(len(channels)) if lead_of[i] != i]
-    # Only a verified optimum seeds a twin (a lead without one, e.g. from the feasibility phase, whose NLP has a slack
-    # variable more, leaves its twins to their own multistart).
-    warm = [outcomes[lead_of[i]][0].warm_start if outcomes[lead_of[i]][0].ok else None for i in followers]
-    outcomes.update(zip(followers, fork_map(lambda job: tune_channel(*job), list(zip([channels[i] for i in followers], warm)))))
+    with progress.board(f"tune {problem.name}", len(channels), "channel") as bar:
+        outcomes = dict(zip(leads, fork_map(tune_channel, [channels[i] for i in leads])))
+        followers = [i for i in range(len(channels)) if lead_of[i] != i]
+        # Only a verified optimum seeds a twin (a lead without one, e.g. from the feasibility phase, whose NLP has a
+        # slack variable more, leaves its twins to their own multistart).
+        warm = [outcomes[lead_of[i]][0].warm_start if outcomes[lead_of[i]][0].ok else None for i in followers]
+        outcomes.update(zip(followers, fork_map(lambda job: tune_channel(*job), list(zip([channels[i] for i in followers], warm)))))
     outcomes = [outcomes[i] for i in range(len(channels))]
     checks = {ch.name: check for ch, (_, check, _) in zip(channels, outcomes)} if check_closed_forms else None
     warm_from = {channels[i].name: channels[lead_of[i]].name for i in followers if outcomes[i][2]}

@@ -11,12 +11,11 @@ import numpy as np
 from ..analysis.responses import simulate, worksheet_scenarios
 from ..analysis.robustness import pade_label
 from ..certify.policy import blockwise_certificate, certify_loop
-from ..design.tuning import DELAY_REFINEMENT
 from ..linalg import balance
 from ..model.closed_loop import StateSpace
 from ..model.loop_model import VEHICLE_CORRECTIONS, LoopModel, loop_model
 from ..problem import Problem
-from ..results import RATE, Limit
+from ..results import RATE, Limit, LimitKey
 from ..vehicle import (
     GAIN_NAMES,
     N_MODULES,
@@ -62,7 +61,11 @@ def _peaks(response, names) -> dict:
 
 
 def _n_modules(system: StateSpace) -> int:
-    return sum(1 for name in system.output_names if name.startswith("gap_error_"))
+    """The car's module count: its outputs gap_error_1 .. gap_error_n (vehicle._coupled names them so)."""
+    n = 0
+    while f"gap_error_{n + 1}" in system.output_names:
+        n += 1
+    return n
 
 
 def _gap_peaks(response) -> dict:
@@ -654,9 +657,11 @@ def _passing_step(problem: Problem, system: StateSpace, geo, factor: float):
     return passing_step(system, arrival, heights, problem.scenarios.step.horizon + float(arrival.max()))
 
 
-#: (Pade order, sections) of the successive refinements of the car's limits toward the exact delay; the tuner's
-#: levels (design/tuning.py): order 2 converges slowly in sections and breaks down numerically past ~16 of them.
+#: (Pade order, sections) of the successive refinements of the car's limits toward the exact delay: order 2 converges
+#: slowly in sections and breaks down numerically past ~16 of them. The car's passing-step peaks are refined until
+#: successive levels agree to DELAY_REFINEMENT (relative).
 DELAY_LEVELS = ((4, 2), (6, 2), (6, 3))
+DELAY_REFINEMENT = 1e-4
 
 
 def _exact_delay_limits(problem: Problem, model: LoopModel, gains, channels, names, body, quotiented: bool,
@@ -673,7 +678,7 @@ def _exact_delay_limits(problem: Problem, model: LoopModel, gains, channels, nam
     for m in motions.values():
         m["delay_model"] = pade_label(model)
     labelled = [replace(c, delay_model=pade_label(model)) for c in pade]
-    mine = [i for i, c in enumerate(pade) if ", step_passing," in c.name]
+    mine = [i for i, c in enumerate(pade) if c.key.scenario == "step_passing"]
     if model.delay <= 0 or not mine:
         return labelled
     geo, factor = body.geometry, body.vertical
@@ -687,7 +692,7 @@ def _exact_delay_limits(problem: Problem, model: LoopModel, gains, channels, nam
         refined = _module_limits(problem, {"step_passing": _passing_step(problem, _with_relative_heave(car, factor), geo, factor)},
                                  scratch)
         per_module = scratch["step_passing"]["per_module"]
-        if [c.name.rsplit(", module", 1)[0] for c in refined] != [c.name.rsplit(", module", 1)[0] for c in previous]:
+        if [c.key.replace(module=None) for c in refined] != [c.key.replace(module=None) for c in previous]:
             return labelled  # not the same limits (cannot happen for one problem): keep the Pade figures, labelled
         moved = max(abs(a.value - b.value) / max(abs(a.value), 1e-300) for a, b in zip(refined, previous))
         previous = refined
@@ -724,8 +729,8 @@ def _module_limits(problem: Problem, responses: dict, motions: dict) -> list[Lim
                 continue
             worst = int(np.argmax([abs(v) for _, v in per[what]]))
             t, v = per[what][worst]
-            label = {"gap_error": "peak gap error", "coil": "peak coil current"}[what]
-            out.append(Limit.check(f"vehicle {label}, {name}, module {worst + 1}", abs(v), bound, "upper", unit, time=t, active=False))
+            kind = {"gap_error": "gap_error", "coil": "coil_current"}[what]
+            out.append(Limit.check(LimitKey(kind, name, module=worst + 1), abs(v), bound, "upper", unit, time=t, active=False))
     return out
 
 

@@ -48,12 +48,18 @@ class LoopStructure:
     # The delay as a cascade of this many Pade approximants of delay/sections: more sections converge
     # to the exact delay (the independent check refines with it); 1 is the problem's model.
     pade_sections: int = 1
+    # The Pade approximant's realization: "companion" (the problem's model: its numbers and certificates as they were)
+    # or "modal" (first- and second-order all-pass sections, :func:`pade_modal_state_space`), which stays accurate at
+    # high order; cascades of several sections are always modal.
+    pade_realization: str = "companion"
     stiffness_on_gap: bool = True
     disturbance_over_D: bool = True
 
     def __post_init__(self):
         if not self.disturbance_over_D and (self.coil_lag or self.sensor_filter or self.pade_order):
             raise ValueError("the worksheet's Fd/m slip is defined only for the ideal loop")
+        if self.pade_realization not in ("companion", "modal"):
+            raise ValueError(f"pade_realization must be 'companion' or 'modal', not {self.pade_realization!r}")
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -138,7 +144,7 @@ def pade_modal_state_space(delay: ca.SX, order: int) -> tuple[ca.SX, ca.SX, ca.S
     return A, B, C, D
 
 
-def _loop_equations(structure: LoopStructure, broken: bool):
+def _loop_equations(structure: LoopStructure, broken: bool, peak: bool = False):
     """Symbols and equations shared by the closed loop and the loop broken at the magnet's ampere-turns."""
     gains = ca.SX.sym("gains", 4)
     plant = ca.SX.sym("plant", 3)
@@ -165,10 +171,12 @@ def _loop_equations(structure: LoopStructure, broken: bool):
         signal = X[idx]
         idx += 1
     pade_rates = []
+    delay_input = signal  # what enters the delay: e_c(t) = delay_input(t - T) with the exact delay
     if structure.pade_order:
         # The problem's model keeps the companion form (its numbers, certificates included, unchanged);
         # refinement cascades use the modal form, which stays accurate there.
-        form = pade_modal_state_space if structure.pade_sections > 1 else pade_state_space
+        modal = structure.pade_sections > 1 or structure.pade_realization == "modal"
+        form = pade_modal_state_space if modal else pade_state_space
         Ap, Bp, Cp, Dp = form(delay / structure.pade_sections, structure.pade_order)
         for _ in range(structure.pade_sections):
             p = X[idx: idx + structure.pade_order]
@@ -204,6 +212,13 @@ def _loop_equations(structure: LoopStructure, broken: bool):
     xdot = ca.substitute(ca.vertcat(*rates), W, W_solved)
     if broken:
         outputs = ca.vertcat(controller_ampere_turns)
+    elif peak:
+        # The limited outputs, each either smooth in the delay model (the gap; a lagged coil) or the delayed signal
+        # itself times gains (the ramp rate Kf Ki e_c; an ideal coil's Kf e_c). The latter are given before the delay:
+        # with the exact delay they are that signal T later, and a Pade model is accurate upstream of its all-pass,
+        # not at its output, where it rings at the delayed signal's kinks (PEAK_SHIFTED says which).
+        coil_peak = coil_ampere_turns if structure.coil_lag else Kf * delay_input
+        outputs = ca.vertcat(g - x, coil_peak, Kf * Ki * delay_input)
     else:
         # The superconducting current's ramp rate d(Kf x3)/dt = Kf Ki e_c (its physical limit: AC loss, quench).
         outputs = ca.vertcat(g - x, coil_ampere_turns, sc_ampere_turns, a, Kf * Ki * e_c)
@@ -235,6 +250,181 @@ def loop_gain_function(structure: LoopStructure) -> ca.Function:
     """
     args, mats = _loop_equations(structure, broken=True)
     return ca.Function("loop_gain", args, mats, ["gains", "plant", "loop"], ["A", "B", "C", "D"])
+
+
+#: The outputs the time limits read (gap error, control-coil ampere-turns, superconducting ramp rate), as
+#: :func:`peak_loop_function` gives them.
+PEAK_OUTPUTS = ("gap_error", "coil_ampere_turns", "sc_ramp_rate")
+
+
+def peak_shifted(structure: LoopStructure) -> tuple[bool, ...]:
+    """Per :data:`PEAK_OUTPUTS`, whether :func:`peak_loop_function` gives it before the loop delay: the output at
+    time t is that row at t - T (exact for the true delay e^{-sT}; zero before T, the loop starting from rest)."""
+    delayed = structure.pade_order > 0
+    return (False, delayed and not structure.coil_lag, delayed)
+
+
+@cache
+def peak_loop_function(structure: LoopStructure) -> ca.Function:
+    """CasADi Function ``peak_loop(gains, plant, loop)`` -> (A, B, C, D) of the closed loop with the outputs the time
+    limits read (:data:`PEAK_OUTPUTS`), each given where the delay model is accurate (:func:`peak_shifted`)."""
+    args, mats = _loop_equations(structure, broken=False, peak=True)
+    return ca.Function("peak_loop", args, mats, ["gains", "plant", "loop"], ["A", "B", "C", "D"])
+
+
+_KINDS = {"closed": "closed_loop_function", "peak": "peak_loop_function", "loop_gain": "loop_gain_function"}
+
+
+@cache
+def mapped_loop_function(kind: str, structure: LoopStructure, models: int) -> ca.Function:
+    """``(gains, plants, loop)`` -> (A, B, C, D) of one loop function at ``models`` plants at once (``plants`` 3 x models),
+    each matrix horizontally stacked over the models (:func:`stack`)."""
+    base = globals()[_KINDS[kind]](structure)
+    return base.map(models) if models > 1 else base
+
+
+def _full(matrix) -> np.ndarray:
+    return matrix.full() if hasattr(matrix, "full") else np.asarray(matrix, dtype=float)
+
+
+def stack(matrix, models: int, rows: int, cols: int) -> np.ndarray:
+    """The (models, rows, cols) array of a matrix that a mapped Function returned horizontally stacked."""
+    return _full(matrix).reshape(rows, models, cols).transpose(1, 0, 2)
+
+
+def stack_jacobian(matrix, models: int, rows: int, cols: int, parameters: int = 4) -> np.ndarray:
+    """The (models, parameters, rows, cols) derivatives of a matrix from a mapped Jacobian (rows: the matrix's entries
+    column-major; columns: the parameters, stacked over the models)."""
+    J = _full(matrix).reshape(rows * cols, models, parameters).transpose(1, 2, 0)
+    return J.reshape(models, parameters, cols, rows).transpose(0, 1, 3, 2)
+
+
+def _derivative_expressions(kind: str, structure: LoopStructure, gains, plant, loop) -> list:
+    base = globals()[_KINDS[kind]](structure)
+    mats = [ca.densify(M) for M in base(gains, plant, loop)]
+    return mats + [ca.densify(ca.jacobian(ca.vec(M), gains)) for M in mats]
+
+
+@cache
+def gain_derivatives_function(kind: str, structure: LoopStructure, models: int) -> ca.Function:
+    """``(gains, plants, loop)`` -> (A, B, C, D, dA, dB, dC, dD) of one loop function at ``models`` plants at once.
+
+    ``kind`` is "closed" (:func:`closed_loop_function`), "peak" (:func:`peak_loop_function`) or "loop_gain"
+    (:func:`loop_gain_function`); ``plants`` is 3 x models (one [m, Kz, KIc] per column). Each matrix comes
+    horizontally stacked over the models; its derivative dM (rows: the entries of M column-major, columns: the
+    four gains, stacked over the models) is CasADi's exact Jacobian in the gains: the tuner's gradients.
+    """
+    return _one_per_output(kind, structure, models)
+
+
+@cache
+def _one_per_output(kind: str, structure: LoopStructure, models: int) -> ca.Function:
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    outs = _derivative_expressions(kind, structure, gains, plant, loop)
+    one = ca.Function(f"{kind}_derivatives", [gains, plant, loop], outs, ["gains", "plant", "loop"],
+                      ["A", "B", "C", "D", "dA", "dB", "dC", "dD"])
+    return one.map(models) if models > 1 else one
+
+
+@cache
+def combined_derivatives_function(parts: tuple, models: int) -> ca.Function:
+    """One Function for several loop functions' :func:`gain_derivatives_function` outputs at once: ``parts`` is a tuple
+    of (kind, structure); the outputs are each part's eight, in order (one call instead of one per part)."""
+    one = _combined_derivatives(parts)
+    return one.map(models) if models > 1 else one
+
+
+@cache
+def _combined_derivatives(parts: tuple) -> ca.Function:
+    # Built once per parts, mapped per batch size (the tuner's batches shrink as its starts settle).
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    outs = []
+    for kind, structure in parts:
+        outs += _derivative_expressions(kind, structure, gains, plant, loop)
+    # One dense column of every output (one conversion to numpy, not 8 per part): :func:`unpack` splits it.
+    return ca.Function("loop_derivatives", [gains, plant, loop], [ca.vertcat(*[ca.vec(o) for o in outs])], ["gains", "plant", "loop"],
+                       ["all"])
+
+
+class BufferedFunction:
+    """A mapped Function evaluated on numpy buffers it owns (CasADi's FunctionBuffer): no conversion of its inputs
+    and outputs, which for a 72-loop map cost 6 ms against 0.3 ms for the evaluation itself. Every input is passed
+    at its full (mapped) size; the output is copied out, so the buffer can be reused at once."""
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self.buffer, self.run = function.buffer()
+        self.inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self.outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        for i, a in enumerate(self.inputs):
+            self.buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.outputs):
+            self.buffer.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for buf, value in zip(self.inputs, args):
+            buf[:] = np.asarray(value, dtype=float).ravel(order="F")
+        self.run()
+        if self.buffer.ret() != 0:
+            raise RuntimeError(f"{self.function.name()} failed to evaluate (return code {self.buffer.ret()})")
+        return [o.copy() for o in self.outputs]
+
+
+@cache
+def buffered_derivatives(parts: tuple, models: int) -> BufferedFunction:
+    """:func:`combined_derivatives_function` on owned buffers (:class:`BufferedFunction`)."""
+    return BufferedFunction(combined_derivatives_function(parts, models))
+
+
+@cache
+def buffered_loop_function(kind: str, structure: LoopStructure, models: int) -> BufferedFunction:
+    """:func:`mapped_loop_function` with dense outputs, on owned buffers (:class:`BufferedFunction`)."""
+    dense = _dense_loop_function(kind, structure)
+    return BufferedFunction(dense.map(models) if models > 1 else dense)
+
+
+@cache
+def _dense_loop_function(kind: str, structure: LoopStructure) -> ca.Function:
+    base = globals()[_KINDS[kind]](structure)
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    return ca.Function(f"{kind}_dense", [gains, plant, loop], [ca.densify(M) for M in base(gains, plant, loop)],
+                       ["gains", "plant", "loop"], ["A", "B", "C", "D"])
+
+
+def loop_matrices(kind: str, structure: LoopStructure, gains, plants: np.ndarray, loop) -> tuple[np.ndarray, ...]:
+    """(A, B, C, D), each (models, rows, cols), of one loop function (``kind`` as :func:`mapped_loop_function`) at the
+    plants ``plants`` (3, models), with ``gains`` (4,) for all or (4, models) one column per plant."""
+    M = plants.shape[1]
+    f = buffered_loop_function(kind, structure, M)
+    G = np.asarray(gains, dtype=float)
+    G = G if G.ndim == 2 else np.repeat(G[:, None], M, axis=1)
+    L = np.repeat(np.asarray(loop, dtype=float)[:, None], M, axis=1)
+    out = []
+    for i, column in enumerate(f(G, plants, L)):
+        rows, cols = f.function.size1_out(i), f.function.size2_out(i) // M
+        # Column-major entries of the (rows, M * cols) output: model m's column j is its column m * cols + j.
+        out.append(column.reshape(M, cols, rows).transpose(0, 2, 1))
+    return tuple(out)
+
+
+def derivative_shapes(parts: tuple) -> list[tuple[int, int]]:
+    """(rows, cols) of each output of :func:`combined_derivatives_function` for one model, in order."""
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    return [o.shape for kind, structure in parts for o in _derivative_expressions(kind, structure, gains, plant, loop)]
+
+
+def unpack(column, shapes: list[tuple[int, int]]) -> list[np.ndarray]:
+    """Split the (total, models) output of :func:`combined_derivatives_function` into (models, rows, cols) arrays."""
+    data = _full(column)
+    if data.ndim == 1:
+        total = sum(r * c for r, c in shapes)
+        data = data.reshape(total, -1, order="F")
+    out, start = [], 0
+    for r, c in shapes:
+        block = data[start:start + r * c]  # column-major entries, one column per model
+        out.append(block.reshape(c, r, -1).transpose(2, 1, 0))
+        start += r * c
+    return out
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BOX_PARAMETERS", "UncertaintyBox", "model_set"]
+__all__ = ["BOX_PARAMETERS", "ModelSet", "PlantModel", "UncertaintyBox", "model_set"]
 
 #: Uncertain quantities, each as a factor interval on its nominal value.
 BOX_PARAMETERS = ("mass", "stiffness", "current_gain", "coil_time_constant")
@@ -201,3 +201,77 @@ def mode_models(box: UncertaintyBox, mass_scale: float = 1.0, passive_stiffness:
     base = [(1.0, 1.0, 1.0)] + [c for c in corners if c != (1.0, 1.0, 1.0)]
     g = load_scale if load_scale > 0 else 1.0
     return [(float(m * mass_scale / g), float((k - m * passive_stiffness) / g), float(i / g)) for m, k, i in base]
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """One plant model of a set: factors (mass, Kz, KIc) on the nominal plant, and the vehicle mode it stands for.
+
+    ``scenarios`` names the scenarios whose time limits this model carries (None: every scenario): a vehicle mode
+    carries only those that reach it as they are (the gust, in heave); the others reach each module with its own
+    timing and are checked on the coupled vehicle.
+    """
+
+    factors: tuple[float, float, float]
+    mode: str = "module loop"
+    mode_factor: float = 1.0
+    scenarios: tuple[str, ...] | None = None
+
+    def carries(self, scenario: str) -> bool:
+        return self.scenarios is None or scenario in self.scenarios
+
+    def plant(self, nominal):
+        """The model's (m, Kz, KIc) as an :class:`~maglev_opt.model.magnet.OperatingPoint` of ``nominal``."""
+        from .magnet import OperatingPoint
+
+        fm, fk, fi = self.factors
+        return OperatingPoint(nominal.mass * fm, nominal.stiffness * fk, nominal.current_gain * fi, "model")
+
+
+@dataclass(frozen=True)
+class ModelSet:
+    """The plant models a design is tuned against and checked at: the nominal plant first, then the box's corners,
+    then (a decentralized design in physics mode) the same as every vehicle mode's modules see them, or (a modal
+    channel) the box as that channel's mode sees it. One set for the tuner, the check, the sweep and certify."""
+
+    models: tuple[PlantModel, ...]
+
+    @classmethod
+    def of(cls, box: UncertaintyBox, *, channel=None, vehicle_modes: Sequence = (), nominal_only: bool = False) -> ModelSet:
+        """The set for a channel of the controller (a :class:`~maglev_opt.model.channels.TuningMode`, or None for the
+        module loop) and the vehicle modes a shared design must also hold; ``nominal_only``: the nominal plant alone
+        (the closed-form mode's spec)."""
+        if nominal_only:
+            return cls((PlantModel((1.0, 1.0, 1.0)),))
+        if channel is not None:
+            factors = mode_models(box, channel.mass_factor, channel.passive_stiffness, channel.load_scale)
+            return cls(tuple(PlantModel(f, channel.name, channel.mass_factor) for f in factors))
+        factors = model_set(box)
+        models = [PlantModel(f) for f in factors]
+        for k, mode in enumerate(vehicle_modes):
+            grown = model_set(box, *zip(*[(m.mass_factor, m.passive_stiffness, m.load_scale) for m in vehicle_modes[:k + 1]]))
+            models += [PlantModel(f, mode.name, mode.mass_factor, tuple(mode.scenarios)) for f in grown[len(factors):]]
+            factors = grown
+        return cls(tuple(models))
+
+    def __len__(self) -> int:
+        return len(self.models)
+
+    def __iter__(self):
+        return iter(self.models)
+
+    def __getitem__(self, i) -> PlantModel:
+        return self.models[i]
+
+    @property
+    def factors(self) -> list[tuple[float, float, float]]:
+        return [m.factors for m in self.models]
+
+    def parameters(self, nominal) -> np.ndarray:
+        """(3, M): each model's [m, Kz, KIc] as a column, the closed loop's ``plant`` input over the set."""
+        f = np.array(self.factors, dtype=float).T
+        return np.array([[nominal.mass], [nominal.stiffness], [nominal.current_gain]]) * f
+
+    def carrying(self, scenario: str) -> np.ndarray:
+        """bool (M,): the models that carry ``scenario``'s time limits."""
+        return np.array([m.carries(scenario) for m in self.models])

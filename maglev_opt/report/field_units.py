@@ -190,7 +190,7 @@ FIELDS: tuple[FieldUnit, ...] = (
     # Closed-form mode poses no objective (the name is empty) and reports 0.
     FieldUnit("tune/objective", named_by="tune/objective_name", units={**OBJECTIVE_UNITS, "": "1"}),
     FieldUnit("tune/robustness/*", declared="units/tune/robustness/{2}"),
-    FieldUnit("tune/solver/iterations", unit="1", why="IPOPT's iteration count"),
+    FieldUnit("tune/solver/iterations", unit="1", why="the NLP solver's iteration count (SLSQP's, summed over the rows' rounds; IPOPT's in closed-form mode)"),
     FieldUnit("tune/solver/*", declared="units/tune/solver/{2}"),
     FieldUnit("robustness/*/channels/*/*", declared="units/robustness/{4}"),
     FieldUnit("robustness/*/*", declared="units/robustness/{2}"),

@@ -297,9 +297,10 @@ class _Page:
         objective = n.get("tune/objective_name") or ""
         solver = [("status", n.text("tune/status", css=True)),
                   (f"objective ({objective or 'as posed'}, independent check)", n("tune/objective", 6)),
-                  ("closed-form mode", n.text("tune/closed_form_mode")), ("IPOPT return status", n.text("tune/solver/return_status")),
+                  ("closed-form mode", n.text("tune/closed_form_mode")), ("solver return status", n.text("tune/solver/return_status")),
                   ("iterations", n("tune/solver/iterations")), ("solve time", n("tune/solver/solve_time_s", 3)),
-                  ("build time", n("tune/solver/build_time_s", 3))]
+                  ("build time", n("tune/solver/build_time_s", 3)),
+                  ("wall time, every start", n("tune/solver/wall_time_s", 3))]
         return (self.stage_note("tune") + "<p>Each limit re-evaluated independently after the solve (exact responses over the full "
                 "horizons, Hamiltonian H-inf for Ms, refined Nyquist crossings for the margins) at every model of the set; the "
                 "worst model is shown. Active: the NLP holds the limit at its bound. Red rows are violated.</p>"
@@ -565,7 +566,9 @@ class _Page:
                 if not hits:
                     return '<span class="na">n/a</span>'
                 i, c = max(hits, key=lambda ic: ic[1]["value"] / ic[1]["bound"] if ic[1]["bound"] else 0.0)
-                return f"{n.limit(f'{b}/limits/{i}/value')} ({escape(c['name'].rsplit(', ', 2)[-2])}, {escape(c['name'].rsplit(', ', 1)[-1])})"
+                key = c.get("key") or {}
+                where = ", ".join(str(v) for v in (key.get("scenario"), f"module {key['module']}" if key.get("module") else None) if v)
+                return f"{n.limit(f'{b}/limits/{i}/value')} ({escape(where)})"
             return cell
 
         rows = [row("verdict", lambda b, v: n.text(f"{b}/status", css=True)),

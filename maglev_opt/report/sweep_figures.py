@@ -36,7 +36,7 @@ def _display(problem, key: str):
 
 
 _NOT_TUNED = ("off", "tuner_unavailable")
-NO_DESIGN = "no_feasible_design_found"  # TuneStatus.NO_FEASIBLE_DESIGN_FOUND: a local verdict, never "infeasible"
+NO_DESIGN = "no_feasible_design_found"  # TuneStatus.NO_FEASIBLE_DESIGN_FOUND: a search found none, never "infeasible"
 
 
 def _read(con, grid, column: str) -> np.ndarray:
@@ -146,39 +146,55 @@ def _least_violation_map(problem, grid, con, out: Path) -> list[str]:
         ax.contour(x, y, feasible, levels=[0.5], colors="cyan", linewidths=1.5)
         ax.plot([], [], color="cyan", label="boundary of the verified optima")
         ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"{problem.name}: how far from feasible where no design was found (a local verdict)", fontsize=9)
+    ax.set_title(f"{problem.name}: how far from feasible where no design was found (a min-max over the gain box)", fontsize=9)
     return save(fig, out, "heatmap_tuned_least_violation")
 
 
+def _value_map(problem, grid, con, out: Path, column: str, title: str, unit: str) -> list[str]:
+    Z = _numbers(_read(con, grid, column))
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    x, y = _axes(problem, grid, ax)
+    mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="viridis",
+                         rasterized=True)  # a 50 x 50 mesh as SVG vectors was 0.5 MB a figure
+    fig.colorbar(mesh, ax=ax, label=f"{column} [{unit}]")
+    if column == "cf_combined_peak_coil_current" and np.isfinite(Z).any():
+        limit = problem.limits.coil_ampere_turns
+        if np.nanmin(Z) < limit < np.nanmax(Z):
+            ax.contour(x, y, Z, levels=[limit], colors="red", linewidths=1.5)
+            ax.plot([], [], color="red", label="coil limit")
+            ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"{problem.name}: {title}", fontsize=9)
+    return save(fig, out, f"heatmap_{column}")
+
+
+def _figure_jobs() -> list:
+    """Each heatmap as (function, arguments after problem, grid, con, out): independent of one another."""
+    jobs = [(_value_map, spec) for spec in HEATMAPS]
+    jobs += [(_objective_map, ()), (_least_violation_map, ())]
+    jobs += [(lambda problem, grid, con, out: _categorical(
+        problem, grid, tuned_outcome(con, grid), "what decides the tuned design: its active limits, or the limits that fight "
+        "where none was found", out, "heatmap_tuned_active_limits"), ()),
+        (lambda problem, grid, con, out: _categorical(
+            problem, grid, closed_form_violations(con, grid), "limits the closed form breaks (independent check)", out,
+            "heatmap_cf_violated_limits"), ())]
+    return jobs
+
+
 def heatmaps(db: Path, grid, problem, out: Path) -> list[str]:
-    """One heatmap per HEATMAPS entry over (axis 0, axis 1); other axes at their first value. Failed points blank."""
+    """One heatmap per HEATMAPS entry over (axis 0, axis 1), and the tuned outcome's maps; other axes at their first
+    value. Failed points blank. The figures are independent, so they are drawn on the cores (12 figures, 24 files:
+    7 s on one core of this machine), each worker reading the database itself."""
+    from ..parallel import fork_map
+
     if len(grid.axes) < 2:
         return []
-    con = sqlite3.connect(db)
-    try:
-        names = []
-        for column, title, unit in HEATMAPS:
-            Z = _numbers(_read(con, grid, column))
-            fig, ax = plt.subplots(figsize=(6.4, 4.8))
-            x, y = _axes(problem, grid, ax)
-            mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="viridis",
-                                 rasterized=True)  # a 50 x 50 mesh as SVG vectors was 0.5 MB a figure
-            fig.colorbar(mesh, ax=ax, label=f"{column} [{unit}]")
-            if column == "cf_combined_peak_coil_current" and np.isfinite(Z).any():
-                limit = problem.limits.coil_ampere_turns
-                if np.nanmin(Z) < limit < np.nanmax(Z):
-                    ax.contour(x, y, Z, levels=[limit], colors="red", linewidths=1.5)
-                    ax.plot([], [], color="red", label="coil limit")
-                    ax.legend(loc="best", fontsize=8)
-            ax.set_title(f"{problem.name}: {title}", fontsize=9)
-            names += save(fig, out, f"heatmap_{column}")
-        names += _objective_map(problem, grid, con, out)
-        names += _least_violation_map(problem, grid, con, out)
-        names += _categorical(problem, grid, tuned_outcome(con, grid),
-                              "what decides the tuned design: its active limits, or the limits that fight where none was found",
-                              out, "heatmap_tuned_active_limits")
-        names += _categorical(problem, grid, closed_form_violations(con, grid), "limits the closed form breaks (independent check)",
-                              out, "heatmap_cf_violated_limits")
-        return names
-    finally:
-        con.close()
+
+    def draw(job) -> list[str]:
+        fn, args = job
+        con = sqlite3.connect(db)  # a connection per process: sqlite3 connections do not cross a fork
+        try:
+            return fn(problem, grid, con, out, *args)
+        finally:
+            con.close()
+
+    return [name for names in fork_map(draw, _figure_jobs()) for name in names]

@@ -19,21 +19,21 @@ class TuneSpec:
                                doc="double_zero: Ka = 1/wz^2, Kv = 2/wz (the worksheet's structure); independent: Ka and Kv free")
     gain_range: float = key(U.DIMENSIONLESS, 20.0, minimum=1.5, maximum=1000.0, example="20",
                             doc="each tuned gain (and wz) stays within this factor of the closed form; a bound that binds is listed as active")
-    starts: int = key(int, 8, minimum=1, maximum=64, doc="number of starts: the best point of a screening grid around the closed form, then "
-                      "starts - 1 spread over the gain box (the least-violating of a seeded Halton screen of 32 points), solved in parallel on the cores; "
-                      "the best verified point is the design (1: the screened start alone)")
-    max_iterations: int = key(int, 300, minimum=1, maximum=100000, doc="IPOPT iteration limit per solve")
-    time_step: float = key(U.TIME, 2e-4, positive=True, example='"0.2 ms"', doc="first (finest) step of the NLP's exact FOH time grid")
-    segment_steps: int = key(int, 50, minimum=10, maximum=2000, doc="steps per segment of the time grid; each segment's step is segment_ratio times the previous one")
-    segment_ratio: int = key(int, 5, minimum=1, maximum=20, doc="growth of the step from one segment of the time grid to the next")
-    window: float = key(U.TIME, 0.3, positive=True, example='"0.3 s"', doc="time window the NLP constrains; the check after the solve covers each full horizon")
-    rounds: int = key(int, 8, minimum=1, maximum=50, doc="active-set rounds per start: rows found violated after a solve are added and the NLP re-solved")
-    frequencies: int = key(int, 160, minimum=20, maximum=2000, doc="points of the NLP's log frequency grid for Ms and margins")
-    hessian: str = key(str, "limited-memory", choices=("exact", "limited-memory"),
-                       doc="IPOPT Hessian in tuning mode: limited-memory quasi-Newton (measured faster and more robust from cold starts here) or exact (AD)")
+    starts: int = key(int, 8, minimum=1, maximum=64, doc="number of starts: the best distinct designs of a batched screen (the "
+                      "closed form's neighbourhood and Halton points over the gain box), solved on a coarse delay model, their "
+                      "distinct optima polished on the accurate one; the best verified point is the design")
+    max_iterations: int = key(int, 100, minimum=1, maximum=100000, doc="SLSQP iteration limit per solve (a round of rows)")
+    rounds: int = key(int, 6, minimum=1, maximum=50, doc="rounds per start: a peak the rows did not carry that breaks its bound at a "
+                      "solution is added and the NLP re-solved from there")
     verify_tolerance: float = key(float, 0.01, positive=True, maximum=0.5,
-                                  doc="limits within this relative distance of their bound are listed as active; a fifth of it is the "
-                                  "back-off when the check finds a limit past its bound (satisfaction itself is strict, no tolerance)")
+                                  doc="limits within this relative distance of their bound are listed as active (satisfaction "
+                                  "itself is strict, with each value's stated accuracy to spare)")
+
+
+#: Keys of [tune] that the tuner on samples had and the tuner on peaks does not: each is refused with what replaced it.
+RETIRED = {name: "no longer a key: the tuner reads the peaks of the exact responses (one row per peak, refined by "
+                 "Newton's method), not samples on a grid"
+           for name in ("time_step", "segment_steps", "segment_ratio", "window", "frequencies", "hessian")}
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ def design_figures(model, scenarios, certify, gains, plant) -> dict:
     if system.spectral_abscissa >= 0:
         row["certified"] = 0 if certify is not None else None
         return row
-    row.update(scenario_peaks(system, {name: scenarios[name] for name in SCENARIOS}))
+    row.update(scenario_peaks(model, gains, plant, {name: scenarios[name] for name in SCENARIOS}))
     # Margins with the exact delay: the loop without its Pade states times e^{-jwT}, as the tuner's check.
     row.update(loop_figures(model.without_delay.loop_gain(gains, plant=plant), delay=model.delay))
     if certify is not None:
@@ -124,7 +124,7 @@ class PointEvaluator:
         if cf is not None and self.tuner is not None and not self.tuner.closed_form:
             try:
                 # The closed form's broken limits, by the tuner's own independent check (the heatmaps show them).
-                broken = [c.name for c in self.tuner.check(design.gains, plant) if not c.satisfied]
+                broken = [c.name for c in self.tuner.posing.check(design.gains, plant).limits if not c.satisfied]
                 row["cf_violated_limits"] = "; ".join(broken) or "none"
             except Exception as exc:  # data, not the end of the sweep
                 messages.append(f"closed-form check: {exc.__class__.__name__}: {exc}")
@@ -180,7 +180,7 @@ def evaluator_for(source: str, document: dict, digest: str) -> PointEvaluator:
     """The calling worker's evaluator for this problem, built on first use and then reused."""
     cached = getattr(_local, "evaluator", None)
     if cached is None or cached[0] != digest:
-        from ._executors import single_threaded_blas
+        from ..parallel import single_threaded_blas
 
         single_threaded_blas()
         cached = (digest, PointEvaluator(parse_document(source, document)))

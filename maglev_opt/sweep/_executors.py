@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes
 import itertools
 import multiprocessing
 import os
@@ -12,32 +11,6 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from ..errors import UsageError
 from ..parallel import die_with_parent, kill_workers
 from ._evaluate import run_chunk
-
-_BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_", "openblas_set_num_threads")
-
-
-def single_threaded_blas() -> None:
-    """Limit every loaded OpenBLAS to one thread.
-
-    The matrices here are 3-13 states; measured on the 2-core machine with other
-    work running, OpenBLAS's threads spinning on them made scipy's expm 10x
-    slower (13 ms instead of 1 ms). Workers are already one per core.
-    """
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # for processes started from here
-    try:
-        with open("/proc/self/maps") as maps:
-            libs = {line.split()[-1] for line in maps if "openblas" in line.lower() and line.rstrip().endswith(".so")}
-    except OSError:
-        return
-    for path in libs:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in _BLAS_SETTERS:
-            if hasattr(lib, name):
-                getattr(lib, name)(1)
-                break
 
 
 def max_workers() -> int:

@@ -1,29 +1,26 @@
-"""The sweep's per-design columns, read from the one analysis layer: exact peaks, Ms and margins, dominant mode."""
+"""The sweep's per-design columns, read from the one analysis layer: the pure check's peaks, Ms and margins, dominant mode."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..analysis.responses import ExactPeaks, Scenario
+from ..analysis.check import time_peaks
+from ..analysis.responses import Scenario
 from ..analysis.robustness import margins
 from ..model.closed_loop import StateSpace
 
-#: Closed-loop outputs whose peaks a sweep records, with the column stem each gets.
-PEAK_OUTPUTS = {"gap_error": "peak_gap_error", "coil_ampere_turns": "peak_coil_current"}
+#: Peak kinds a sweep records (analysis.limits.TIME_KINDS), with the column stem each gets.
+PEAK_OUTPUTS = {"gap_error": "peak_gap_error", "coil_current": "peak_coil_current"}
 #: The margins' columns (analysis.robustness.margins; its convention: inf where a margin does not exist).
 MARGIN_COLUMNS = ("Ms", "gain_margin_lower", "gain_margin_upper", "phase_margin", "delay_margin")
 
 
-def scenario_peaks(system: StateSpace, scenarios: dict[str, Scenario]) -> dict[str, float]:
-    """``<scenario>_<stem>`` -> largest |output| for every scenario and PEAK_OUTPUTS (one ExactPeaks per loop)."""
-    exact = ExactPeaks(system, tuple(PEAK_OUTPUTS))
-    row = {}
-    for name, scenario in scenarios.items():
-        for variant in (scenario, *scenario.variants):  # a scenario's peak is its worst sign pattern's
-            for output, (_, value) in exact.peaks(variant).items():
-                key = f"{name}_{PEAK_OUTPUTS[output]}"
-                row[key] = max(row.get(key, 0.0), abs(value))
-    return row
+def scenario_peaks(model, gains, plant, scenarios: dict[str, Scenario]) -> dict[str, float]:
+    """``<scenario>_<stem>`` -> the largest |output| of every scenario (its worst sign pattern) and PEAK_OUTPUTS, as the
+    pure check reads it (:func:`maglev_opt.analysis.check.time_peaks`: the accurate delay model, every peak refined)."""
+    P = np.array([[plant.mass], [plant.stiffness], [plant.current_gain]])
+    found = time_peaks(model, gains, P, list(scenarios.values()))
+    return {f"{name}_{stem}": float(found.value[(name, kind)][0]) for name in scenarios for kind, stem in PEAK_OUTPUTS.items()}
 
 
 def loop_figures(loop_gain: StateSpace, delay: float = 0.0) -> dict:

@@ -10,8 +10,9 @@ from pathlib import Path
 
 from ..errors import ProblemError
 from ..interrupts import folder_lock
+from ..parallel import single_threaded_blas
 from ..problem import Problem
-from ._executors import run_units, single_threaded_blas
+from ._executors import run_units
 from ._grid import SweepGrid, sweep_grid
 from ._store import SweepStore, export_csv, holds_sweep
 

@@ -60,7 +60,7 @@ def force_free_wander(system: StateSpace, split: ForceFreeSplit, arrival: np.nda
     A_q, B_q = Tk.T @ system.A @ Tk, Tk.T @ system.B
     n_in = len(system.input_names)
     g_cols = [system.input_names.index(f"g{i + 1}") for i in range(len(arrival))]
-    sc_rows = [i for i, name in enumerate(system.output_names) if name.startswith("sc_")]
+    sc_rows = [system.output_names.index(f"sc_{i + 1}") for i in range(len(arrival))]  # one per module (vehicle._coupled)
     C_sc = system.C[sc_rows]
     eye = np.eye(A_q.shape[0])
 

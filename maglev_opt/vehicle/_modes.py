@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.channels import TuningMode
 from ..model.closed_loop import LoopStructure, StateSpace, closed_loop_function
 from ..schema._layout import weighted_gram
 from ._coupled import coupled_vehicle
@@ -219,17 +220,6 @@ def decompose_modes(body: VehicleBody, loop_mass: float, loop_stiffness: float) 
     order = {body.layout.mode_name(k): k for k in range(len(body.dof_names))}
     modes.sort(key=lambda m: order[m.name])
     return ModalDecomposition(body, tuple(blocks), force_free, tuple(modes), identical)
-
-
-@dataclass(frozen=True)
-class TuningMode:
-    """One vehicle mode as the tuner's model set takes it (see :func:`maglev_opt.model.uncertainty.model_set`)."""
-
-    name: str
-    mass_factor: float  # the mode's mass per module over the module's share
-    passive_stiffness: float  # the fringing-field spring across the rails, as a fraction of Kz
-    load_scale: float  # the vertical gust on the car as this mode's loop feels it, per unit of the problem's gust (0: none)
-    scenarios: tuple[str, ...]  # the tuner's scenarios that reach this mode as they are (the gust, in heave)
 
 
 def tuning_modes(problem) -> tuple[TuningMode, ...]:
