@@ -36,15 +36,15 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py $(SECTIONS)
 
-# Reference results of every problem, each directory rebuilt from nothing. The sweep stage of
-# problems/sweep.toml (5 x 5 tuned points, 10-40 s a point on one worker) dominates: WORKERS splits it.
+# Reference results of every problem, each directory rebuilt from nothing. The export stage of
+# problems/transrapid.toml (C at 4 kHz with its proofs, about 14 min) dominates; WORKERS splits the sweep and the tuning starts.
 WORKERS ?= 2
 results: $(STAMP)
 	for p in problems/*.toml; do \
 	  name=$$(basename $$p .toml); rm -rf results/$$name; \
 	  $(BIN)/maglev-opt run $$p --out results/$$name --workers $(WORKERS) || [ $$? -eq 1 ] || exit 1; \
 	done
-	# The worksheet's controller made digital at 4 kHz: the run's export stage (C, host and Cortex-M4 proofs), ~11 min.
+	# The worksheet's controller made digital at 4 kHz: the run's export stage (C, host and Cortex-M4 proofs), about 5 min.
 	rm -rf results/worksheet_4khz
 	$(BIN)/maglev-opt run problems/worksheet.toml --set 'controller.sample_rate="4 kHz"' --set 'problem.name="worksheet_4khz"' \
 	  --out results/worksheet_4khz || [ $$? -eq 1 ]

@@ -1,4 +1,4 @@
-"""Issue #20's speed goals, each measured as a whole process or a whole job on this machine, beside its goal.
+"""Issue #20's speed goals not in issue #29's table (peaks_bench), each measured as a whole process or a whole job on this machine, beside its goal.
 
 Every row is a figure taken in this run, never copied from an earlier one; where a row would take hours (the
 tuned 50 x 50 sweep) it is extrapolated from a measured grid, and its label says so. Nothing passes or fails:
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -21,24 +20,6 @@ WORKSHEET = ROOT / "problems" / "worksheet.toml"
 SWEEP = ROOT / "problems" / "sweep.toml"
 
 __all__ = ["goal_figures"]
-
-#: A cold module-loop tune (the problem's 9 models, no vehicle mode) as a whole process: what `tune` costs a user
-#: of the decentralized loop, imports and build included.
-_MODULE_LOOP = """
-import json, sys, time
-t0 = time.perf_counter()
-from maglev_opt.design.tuning import Tuner
-from maglev_opt.problem import load_problem
-problem = load_problem(sys.argv[1], ['controller.structure="decentralized"'])
-tuner = Tuner(problem)
-cold = tuner.solve()
-t1 = time.perf_counter()
-warm = tuner.solve(warm_start=cold.warm_start)
-t2 = time.perf_counter()
-print(json.dumps({"cold_in_process_s": t1 - t0, "warm_s": t2 - t1, "status": cold.status.value, "warm_status": warm.status.value,
-                  "objective": cold.objective, "multistart": cold.solver.get("multistart", {}).get("reached_best")}))
-"""
-
 
 def _command() -> list[str]:
     script = Path(sys.executable).with_name("maglev-opt")
@@ -68,17 +49,7 @@ def goal_figures(repeats: int = 3) -> dict:
     rows["maglev-opt --help, whole process [s]"] = (start["maglev-opt --help, whole process [s]"], "<= 0.3")
     rows["maglev-opt analytic worksheet.toml, whole process [s]"] = (start["maglev-opt analytic worksheet.toml, whole process [s]"], "<= 1")
     rows["  its import floor (numpy, scipy.linalg, casadi, pint + registry) [s]"] = (start["floor: all four + registry (analytic's floor) [s]"], "")
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", _MODULE_LOOP, str(WORKSHEET)], cwd=ROOT, capture_output=True, text=True, check=True)
-        runs.append((time.perf_counter() - t0, json.loads(out.stdout.strip().splitlines()[-1])))
-    rows["tune of the module loop (9 models, 8 starts), whole process, cold [s]"] = (statistics.median(t for t, _ in runs), "<= 1.5")
-    rows["the same, warm (a second solve in-process, incl. the check) [s]"] = (statistics.median(r["warm_s"] for _, r in runs), "<= 0.15")
-    rows["  its status, objective [m], starts that reached the best"] = (f"{runs[-1][1]['status']}, {runs[-1][1]['objective']:.6g}, "
-                                                                       f"{runs[-1][1]['multistart']}", "optimal")
-    rows["tune problems/worksheet.toml (modal, 4 channels), whole process [s]"] = (
-        statistics.median(_wall([*_command(), "tune", str(WORKSHEET), "--json"]) for _ in range(max(1, repeats - 2))), "<= 4")
+    # The module-loop and modal tunes, the 5 x 5 sweep and the README session are issue #29's rows (peaks_bench).
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         _wall([*_command(), "run", str(WORKSHEET), "--out", d], ok=(0, 1))

@@ -1,4 +1,4 @@
-"""Where a tuning spends its time (issue #20, step 1): one cold solve under cProfile, cut into its phases.
+"""Where a tuning spends its time (issues #20 and #29): one cold solve under cProfile, cut into its phases.
 
 ``python benchmarks/profile_tune.py [module|modal]`` prints one table: the imports (a fresh interpreter), then
 each phase's cumulative time inside the solve, read from the profile by the functions that implement it. A
@@ -20,23 +20,22 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: (label, depth, the functions whose cumulative time is the phase: (file suffix, function name)).
 PHASES = (
-    ("build: the candidate rows (SX) and the first NLP", 0, [("design/tuning.py", "__init__")]),
     ("solve", 0, [("design/tuning.py", "solve")]),
-    ("screening grid (every row of every model at 27 points)", 1, [("design/tuning.py", "_screen")]),
-    ("multistart: Halton screening (32 points)", 1, [("design/tuning.py", "_spread_starts")]),
-    ("multistart: the spread starts, waited for (forked workers: their inside is not profiled)", 1,
+    ("rows and the screen of the starts (92 designs, batched; the objective's scale)", 1, [("design/tuning.py", "rows")]),
+    ("the coarse starts (Pade-6), waited for (forked workers: their inside is not profiled)", 1,
      [("maglev_opt/parallel.py", "fork_map")]),
-    ("NLP solves (IPOPT and SLSQP, rows and Jacobians inside)", 1, [("design/tuning.py", "_active_set")]),
-    ("CasADi calls (IPOPT, the rows and their Jacobians)", 2, [("casadi/casadi.py", "__call__")]),
-    ("SLSQP (polish and spread starts)", 2, [("design/optimality.py", "polish_slsqp")]),
-    ("NLP builds (nlpsol per active set)", 2, [("design/tuning.py", "_build_solver")]),
-    ("all rows of all models (active-set check)", 2, [("design/tuning.py", "_all_rows")]),
-    ("KKT residuals", 2, [("design/optimality.py", "kkt_residuals")]),
-    ("independent check (every limit, every model)", 1, [("design/tuning.py", "_evaluate_constraints")]),
-    ("exact time responses and peaks (Pade-2 model)", 2, [("analysis/evaluate.py", "evaluate_design")]),
-    ("delay refinement of the peaks (Pade cascades)", 3, [("design/tuning.py", "_refine_delay")]),
-    ("margins and Ms with the exact delay", 2, [("analysis/robustness.py", "margins")]),
-    ("the NLP's own figures (polynomial roots)", 2, [("design/tuning.py", "_nlp_figures")]),
+    ("lockstep SLSQP rounds (polish; and the coarse starts where they run here)", 1, [("design/tuning.py", "_solve_many")]),
+    ("rows and Jacobians: evaluate_many", 2, [("design/rows.py", "evaluate_many")]),
+    ("time peaks: refinement and gradients", 3, [("design/rows.py", "_time_values")]),
+    ("frequency features: Ms, crossovers (exact delay)", 3, [("design/rows.py", "_frequency_values")]),
+    ("loop data: CasADi matrices, eigendecompositions", 3, [("design/rows.py", "_data")]),
+    ("rescans at each solution: scan_many", 2, [("design/rows.py", "scan_many")]),
+    ("vertex polish (HiGHS LP + Newton)", 2, [("design/tuning.py", "_vertex")]),
+    ("KKT residuals (NNLS)", 2, [("design/optimality.py", "kkt_residuals")]),
+    ("the pure check (every limit, every model)", 1, [("analysis/check.py", "check")]),
+    ("time peaks (Pade-16 modal sums, refined)", 2, [("analysis/check.py", "time_peaks")]),
+    ("their verification (expm, Pade-28)", 2, [("analysis/check.py", "_verify_time_peaks")]),
+    ("margins and Ms with the exact delay", 2, [("analysis/frequency.py", "features")]),
     ("feasibility phase (where no design was found)", 1, [("design/tuning.py", "_feasibility")]),
 )
 

@@ -158,6 +158,22 @@ def test_a_bug_is_one_line_and_exit_4(capsys, monkeypatch):
     assert "internal error: ZeroDivisionError" in line and "MAGLEV_OPT_TRACEBACK=1" in line
 
 
+def test_a_bug_in_a_pool_worker_exits_4_with_the_workers_traceback_in_out(tmp_path, capsys, monkeypatch):
+    """The modal channels tune in forked workers: a crash there is an internal error (exit 4), never a design
+    failure, and --out keeps the whole traceback, the worker's own frames included."""
+    from maglev_opt.design import tuning
+
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("lam_x0 has mismatching shape")
+
+    monkeypatch.setattr(tuning.Tuner, "solve", broken)
+    assert main(["tune", str(WORKSHEET), "--out", str(tmp_path)]) == 4
+    line = _one_line(capsys.readouterr())
+    assert "internal error: RuntimeError: lam_x0 has mismatching shape" in line and "traceback.txt" in line
+    saved = (tmp_path / "traceback.txt").read_text()
+    assert "in broken" in saved and "tune_channel" in saved  # the worker's frames, not only the parent's re-raise
+
+
 def test_no_runtime_warning_reaches_stderr(capsys, monkeypatch, recwarn):
     """A numpy overflow inside the work (as scipy's expm of an unstable loop raises) is not a message for the user."""
     import numpy as np

@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "maglev_opt"
 LAYERS = (("base", "problem"), ("model",), ("analysis",), ("design",), ("codegen",), ("certify",), ("vehicle",), ("sweep",),
           ("jobs",), ("report",), ("api", "cli"))
 
-BASE = {"errors", "units", "results", "linalg", "display", "parallel", "interrupts", "lazy"}
+BASE = {"errors", "units", "results", "linalg", "display", "parallel", "progress", "interrupts", "lazy"}
 
 
 def unit_of(module: str) -> str:

@@ -1,7 +1,7 @@
 """Issue #24: SIGINT and SIGTERM stop every command within a second with 130 and 143, the record says so, one writer per folder.
 
 Real signals to real processes. A small driver runs the CLI with a marker around the call the test wants to hit
-(an IPOPT solve, a cvxpy/Clarabel solve, a scipy integration), so that the signal lands inside it rather than at
+(the tuner's SLSQP solve, a cvxpy/Clarabel solve, a scipy integration), so that the signal lands inside it rather than at
 a guessed moment; the markers also tell whether it landed mid-call. Each test prints the measured time from the
 signal to the exit (``pytest -s`` shows it); the bound asserted is 2 s so that a loaded CI machine does not flake,
 the issue's figure is 1 s.
@@ -61,22 +61,11 @@ def mark(fn, name):
 # A spawned process (a Dask LocalCluster's) imports this file as __mp_main__: only the real main runs the CLI.
 if __name__ == "__main__":
     target = sys.argv.pop(1)
-    if target == "ipopt":
-        import casadi
+    if target == "solve":
+        # The tuner's SLSQP solves (every start of a round in lockstep): maglev_opt.design.sqp.solve_many.
+        import maglev_opt.design.tuning as tuning
 
-        nlpsol = casadi.nlpsol
-
-        class Marked:
-            def __init__(self, solver):
-                self._solver = solver
-
-            def __getattr__(self, name):
-                return getattr(self._solver, name)
-
-            def __call__(self, *args, **kwargs):
-                return mark(self._solver, "ipopt")(*args, **kwargs)
-
-        casadi.nlpsol = lambda *args, **kwargs: Marked(nlpsol(*args, **kwargs))
+        tuning.solve_many = mark(tuning.solve_many, "solve")
     elif target == "clarabel":
         import cvxpy
 
@@ -182,18 +171,17 @@ def _alive(pid: int) -> bool:
 # ------------------------------------------------------------------------------------------------ single commands
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_tune_stopped_inside_an_ipopt_solve_exits_at_once_and_gives_no_design(tmp_path, signum):
+def test_a_tune_stopped_inside_a_solve_exits_at_once_and_gives_no_design(tmp_path, signum):
     out = tmp_path / "o"
-    cmd = Command(["tune", WORKSHEET, "--out", out, "--json"], target="ipopt", tmp_path=tmp_path)
+    cmd = Command(["tune", WORKSHEET, "--out", out, "--json"], target="solve", tmp_path=tmp_path)
     try:
-        cmd.wait_for("TEST: ipopt begins")
-        time.sleep(0.05)  # well inside the first solve (1-4 s on the worksheet)
+        cmd.wait_for("TEST: solve begins")
         code, seconds = cmd.stop(signum)
     finally:
         cmd.kill()
-    _report(f"tune, {signum.name} inside IPOPT", code, seconds, cmd.lines)
+    _report(f"tune, {signum.name} inside a solve", code, seconds, cmd.lines)
     assert code == 128 + signum and seconds <= EXIT_BOUND_S
-    assert _mid_call(cmd.lines, "ipopt"), "the signal did not land inside the solve"
+    assert _mid_call(cmd.lines, "solve"), "the signal did not land inside the solve"
     assert "during the tune stage" in _exit_line(cmd.lines)
     assert cmd.proc.stdout.read() == "", "an interrupted solve printed a result"
     summary = _summary(out)
@@ -423,18 +411,17 @@ def _deterministic(summary: dict) -> dict:
 
 @pytest.mark.slow
 def test_run_stopped_in_three_stages_then_resumed_gives_the_uninterrupted_numbers(tmp_path):
-    """SIGINT in the tune (inside IPOPT), SIGTERM in the certificate, SIGINT in the vehicle; --resume after each."""
+    """SIGINT in the tune (inside a solve), SIGTERM in the certificate, SIGINT in the vehicle; --resume after each."""
     out = tmp_path / "o"
     run = ["run", SWEEP, "--out", out, *FAST]
 
-    cmd = Command(run, target="ipopt", tmp_path=tmp_path)
+    cmd = Command(run, target="solve", tmp_path=tmp_path)
     try:
-        cmd.wait_for("TEST: ipopt begins")
-        time.sleep(0.05)
+        cmd.wait_for("TEST: solve begins")
         code, seconds = cmd.stop(signal.SIGINT)
     finally:
         cmd.kill()
-    _report("run, SIGINT inside the tune's IPOPT", code, seconds, cmd.lines)
+    _report("run, SIGINT inside the tune's solve", code, seconds, cmd.lines)
     assert code == 130 and seconds <= EXIT_BOUND_S and "during the tune stage" in _exit_line(cmd.lines)
     s = _summary(out)
     assert s["status"] == "interrupted" and s["exit_code"] == 130
@@ -557,38 +544,36 @@ def test_a_library_callers_ctrl_c_is_recorded_and_raised(tmp_path, monkeypatch):
     assert s["stages"]["vehicle"]["exit_code"] is None
 
 
-#: A library caller's tune, with the same marker around each IPOPT solve.
+#: A library caller's tune, with a marker around each SLSQP solve in this process (the coarse starts run in forked
+#: workers, whose solves are not marked: the signal is meant for the parent's own solve, the polish).
 LIBRARY_TUNE = r'''
+import os
 import signal
 import sys
 
 signal.signal(signal.SIGINT, signal.default_int_handler)  # as LIBRARY_SWEEP: Python's own Ctrl-C handler
-import sys
 
-import casadi
+import maglev_opt.design.tuning as tuning
 
-nlpsol = casadi.nlpsol
-
-
-class Marked:
-    def __init__(self, solver):
-        self._solver = solver
-
-    def __getattr__(self, name):
-        return getattr(self._solver, name)
-
-    def __call__(self, *args, **kwargs):
-        print("TEST: ipopt begins", file=sys.stderr, flush=True)
-        out = self._solver(*args, **kwargs)
-        print(f"TEST: ipopt ends {self._solver.stats()['return_status']}", file=sys.stderr, flush=True)
-        return out
+solve_many = tuning.solve_many
 
 
-casadi.nlpsol = lambda *args, **kwargs: Marked(nlpsol(*args, **kwargs))
-from maglev_opt.design.tuning import Tuner
+PARENT = os.getpid()
+
+
+def marked(*args, **kwargs):
+    if os.getpid() != PARENT:
+        return solve_many(*args, **kwargs)
+    print("TEST: solve begins", file=sys.stderr, flush=True)
+    out = solve_many(*args, **kwargs)
+    print("TEST: solve ends", file=sys.stderr, flush=True)
+    return out
+
+
+tuning.solve_many = marked
 from maglev_opt.problem import load_problem
 
-tuner = Tuner(load_problem(sys.argv[1], ['controller.structure="decentralized"', "tune.starts=1"]))
+tuner = tuning.Tuner(load_problem(sys.argv[1], ['controller.structure="decentralized"', "tune.starts=8"]))
 try:
     result = tuner.solve()
 except KeyboardInterrupt:
@@ -599,27 +584,24 @@ else:
 
 
 @pytest.mark.slow
-def test_a_library_tune_interrupted_inside_ipopt_raises_and_gives_no_result(tmp_path):
-    """CasADi catches the KeyboardInterrupt inside IPOPT (NonIpopt_Exception_Thrown) and returns: the tuner raises
-    it again after the solve, so a library caller gets the interrupt, never a "failed" or any other result."""
+def test_a_library_tune_interrupted_inside_a_solve_raises_and_gives_no_result(tmp_path):
+    """Ctrl-C inside the tuner's SLSQP solve reaches a library caller as KeyboardInterrupt, never a "failed" or any other
+    result. The signal is sent as soon as the child says a solve began; a run where it landed between solves (the
+    harness's miss on a loaded machine) is tried again, up to three times."""
     script = tmp_path / "tune.py"
     script.write_text(LIBRARY_TUNE)
-    # The signal is sent 0.1 s after the child says a solve began; on a loaded machine the parent can read that line
-    # after the solve ended, and the signal lands between solves (a KeyboardInterrupt in Python, not the case under
-    # test). Such a miss of the harness is tried again, up to three times; every run must end in KeyboardInterrupt.
     for _ in range(3):
         proc = subprocess.Popen([sys.executable, str(script), str(WORKSHEET)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         try:
             for line in proc.stderr:
-                if "TEST: ipopt begins" in line:
+                if "TEST: solve begins" in line:
                     break
-            time.sleep(0.1)  # inside the solve (about a second)
             proc.send_signal(signal.SIGINT)
             out, err = proc.communicate(timeout=60)
         finally:
             proc.kill()
         assert out.strip() == "KeyboardInterrupt", out
-        if "TEST: ipopt ends NonIpopt_Exception_Thrown" in err:
+        if "TEST: solve ends" not in err:  # it landed inside the solve it was sent in
             break
-    assert "TEST: ipopt ends NonIpopt_Exception_Thrown" in err, "the signal did not land inside the solve: " + err[-500:]
+    assert "TEST: solve ends" not in err, "the signal did not land inside a solve: " + err[-500:]

@@ -1,4 +1,5 @@
-"""One design through the sweep's path and the tuner's check gives the same Ms, margins and peaks, to the last digit."""
+"""One design through the sweep's path and the pure check gives the same Ms, margins and peaks, to the last digit (one
+implementation of each: the sweep calls the check's peaks and margins, with the exact delay and its accurate delay model)."""
 
 from __future__ import annotations
 
@@ -14,9 +15,7 @@ ALL_LIMITS = ('constraints.gust_gap="0.01 in"', 'constraints.descent_gap="1 in"'
               'constraints.combined_gap="1 in"', "constraints.max_sensitivity=2.0", 'constraints.phase_margin="30 deg"',
               'constraints.delay_margin="0.1 ms"', "constraints.gain_margin_upper=1.5", "constraints.gain_margin_lower=0.5",
               "uncertainty.mass_min=1.0", "uncertainty.mass_max=1.0", "uncertainty.stiffness=0.0", "uncertainty.current_gain=0.0",
-              # Without a delay both paths use one loop model: with one, the check refines time peaks to the
-              # exact delay (Pade cascades) and the sweep does not yet (issue #13, left open).
-              'loop.delay="0 s"')
+              )
 
 
 def test_sweep_path_and_tune_path_agree_to_the_last_digit():
@@ -26,7 +25,7 @@ def test_sweep_path_and_tune_path_agree_to_the_last_digit():
     plant = tuner.model.plant
     # The closed form: stable, and it breaks some of the limits (the comparison holds either way).
     gains = closed_form_design(plant.mass, plant.stiffness, plant.current_gain, problem.spec.damping, problem.spec.bandwidth).gains.vector
-    check = {c.name: c.value for c in tuner.check(gains)}
+    check = {c.name: c.value for c in tuner.posing.check(gains).limits}
     model = loop_model(problem)
     row = design_figures(model, worksheet_scenarios(problem), None, gains, model.plant)
     pairs = {"Ms": "Ms", "phase margin": "phase_margin", "delay margin": "delay_margin",

@@ -177,7 +177,7 @@ ABSURD = [
     'scenarios.descent.horizon="1e9 s"', 'scenarios.step.horizon="1e-30 s"', 'scenarios.descent.duration="1e-300 s"',
     'loop.delay="1e6 s"', 'loop.coil_time_constant="1e9 s"', 'loop.sensor_bandwidth="1e300 Hz"',
     'limits.coil_ampere_turns="1e300 A_turn"', 'ride.monte_carlo_step="1e-8 s"', 'ride.speed="1e12 m/s"',
-    'vehicle.pitch_inertia="1e300 kg*m^2"', 'vehicle.horizon="1e7 s"', 'tune.time_step="1e-9 s"', 'tune.window="1e6 s"',
+    'vehicle.pitch_inertia="1e300 kg*m^2"', 'vehicle.horizon="1e7 s"',
     'uncertainty.mass_max=100.0',
 ]
 
@@ -217,7 +217,6 @@ COSTLY = [
     ('ride.monte_carlo_step="1e-5 s"', "ride.monte_carlo_step"),  # 5e5 steps a realization
     ('ride.monte_carlo_runs=20000', "ride.monte_carlo_runs"),  # 1e8 steps in all
     ('vehicle.horizon="900 s"', "vehicle.horizon"),
-    ('tune.time_step="1e-5 s", tune.segment_ratio=1', "tune.time_step"),
 ]
 
 
@@ -232,10 +231,9 @@ def test_a_simulation_over_its_cost_cap_is_refused_before_it_starts(capsys, comm
 
 
 def test_cost_estimates_count_what_the_simulations_take():
-    """The estimate of response samples equals the samples simulate() returns; the tuner's, its time grid."""
+    """The estimate of response samples equals the samples simulate() returns."""
     from maglev_opt.analysis.responses import simulate, worksheet_scenarios
-    from maglev_opt.design.tuning_rows import time_grid
-    from maglev_opt.jobs.costs import estimates, response_samples, tuner_steps
+    from maglev_opt.jobs.costs import estimates, response_samples
     from maglev_opt.model.loop_model import loop_model
     from problems import worksheet
 
@@ -247,10 +245,6 @@ def test_cost_estimates_count_what_the_simulations_take():
     estimate = response_samples({k: s.horizon for k, s in scenarios.items()})
     assert abs(estimate - taken) <= segments and taken > 47000
     assert estimates(p)[0].count == estimate
-    spec = p.section("tune")
-    assert tuner_steps(p) == sum(n for _, n in time_grid(spec.time_step, spec.window, spec.segment_steps, spec.segment_ratio)) == 148
-    uniform = worksheet('tune.segment_ratio=1', 'tune.time_step="1 ms"')
-    assert tuner_steps(uniform) == sum(n for _, n in time_grid(1e-3, 0.3, 50, 1)) == 300
 
 
 # Class 9: the model box holds the nominal plant, at parse time, for every command.
@@ -269,3 +263,18 @@ def test_a_model_box_without_the_nominal_plant_is_refused(capsys, command, overr
     from problems import WORKSHEET
 
     _refused(capsys, [command, str(WORKSHEET), *sum((["--set", s] for s in overrides), [])], key)
+
+
+@pytest.mark.parametrize("key", ["time_step", "segment_steps", "segment_ratio", "window", "frequencies", "hessian"])
+def test_a_key_of_the_tuner_on_samples_is_refused_with_what_replaced_it(key, tmp_path, capsys):
+    """The tuner reads peaks, not samples: its grid's keys are gone, and a problem file that still has one is told so."""
+    from maglev_opt.cli.main import main
+    from problems import WORKSHEET
+
+    value = '"0.2 ms"' if key in ("time_step", "window") else "5"
+    text = WORKSHEET.read_text().replace("[tune]\n", f"[tune]\n{key} = {value}\n")
+    path = tmp_path / "old.toml"
+    path.write_text(text)
+    assert main(["analytic", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"tune.{key}: no longer a key" in err and "peaks" in err and "remove it" in err

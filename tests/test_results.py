@@ -12,32 +12,33 @@ from maglev_opt.design.analytic import Gains
 from maglev_opt.display import Display, limit_value
 from maglev_opt.problem import DisplayUnits
 from maglev_opt.results import Limit, finite, units_of
+from maglev_opt.results import LimitKey as K
 
 
 def test_limit_on_its_bound_is_satisfied_and_active_beyond_it_is_not():
-    assert Limit.check("gap", 1.0, 1.0, "upper", "m").satisfied
-    assert not Limit.check("gap", math.nextafter(1.0, 2.0), 1.0, "upper", "m").satisfied
-    assert Limit.check("pm", 0.5, 0.5, "lower", "rad").satisfied
-    assert not Limit.check("pm", math.nextafter(0.5, 0.0), 0.5, "lower", "rad").satisfied
-    on = Limit.check("gap", 1.0, 1.0, "upper", "m")
+    assert Limit.check(K("gap_error", "gust"), 1.0, 1.0, "upper", "m").satisfied
+    assert not Limit.check(K("gap_error", "gust"), math.nextafter(1.0, 2.0), 1.0, "upper", "m").satisfied
+    assert Limit.check(K("phase_margin"), 0.5, 0.5, "lower", "rad").satisfied
+    assert not Limit.check(K("phase_margin"), math.nextafter(0.5, 0.0), 0.5, "lower", "rad").satisfied
+    on = Limit.check(K("gap_error", "gust"), 1.0, 1.0, "upper", "m")
     assert on.active and on.margin_to_bound == 0.0
 
 
 def test_strict_limit_and_nan_value_are_not_satisfied():
-    assert not Limit.check("stability", 0.0, 0.0, "upper", "1/s", strict=True).satisfied
-    assert Limit.check("stability", -1e-12, 0.0, "upper", "1/s", strict=True).satisfied
-    assert not Limit.check("Ms", math.nan, 2.0, "upper", "1").satisfied
-    assert not Limit.check("Ms", math.nan, 2.0, "lower", "1").satisfied
+    assert not Limit.check(K("stability"), 0.0, 0.0, "upper", "1/s", strict=True).satisfied
+    assert Limit.check(K("stability"), -1e-12, 0.0, "upper", "1/s", strict=True).satisfied
+    assert not Limit.check(K("Ms"), math.nan, 2.0, "upper", "1").satisfied
+    assert not Limit.check(K("Ms"), math.nan, 2.0, "lower", "1").satisfied
 
 
 def test_tolerance_widens_the_edge_by_the_relative_amount_and_margin_is_relative():
-    c = Limit.check("coil", 15100.0, 15000.0, "upper", "A", tolerance=0.01)
+    c = Limit.check(K("coil_current", "step"), 15100.0, 15000.0, "upper", "A", tolerance=0.01)
     assert c.satisfied and c.margin_to_bound == pytest.approx(-100.0 / 15000.0, rel=1e-15)
-    assert not Limit.check("coil", 15151.0, 15000.0, "upper", "A", tolerance=0.01).satisfied
-    low = Limit.check("dm", 0.9e-3, 1e-3, "lower", "s")
+    assert not Limit.check(K("coil_current", "step"), 15151.0, 15000.0, "upper", "A", tolerance=0.01).satisfied
+    low = Limit.check(K("delay_margin"), 0.9e-3, 1e-3, "lower", "s")
     assert not low.satisfied and low.margin_to_bound == pytest.approx(-0.1, rel=1e-12)
     with pytest.raises(ValueError):
-        Limit.check("x", 1.0, 1.0, "below", "1")
+        Limit.check(K("Ms"), 1.0, 1.0, "below", "1")
 
 
 def test_units_come_from_field_metadata():
@@ -76,10 +77,27 @@ def test_violation_messages_tell_value_and_bound_apart():
 
 def test_a_value_known_to_a_tolerance_meets_its_bound_only_with_that_to_spare():
     """Issue #20: a peak known to 1e-4 (relative) satisfies an upper bound only when value (1 + 1e-4) <= bound."""
-    inside = Limit.check("peak", 0.99995, 1.0, "upper", "m", value_tolerance=1e-4)
+    inside = Limit.check(K("gap_error", "gust"), 0.99995, 1.0, "upper", "m", value_tolerance=1e-4)
     assert not inside.satisfied and inside.margin_to_bound > 0  # inside the bound by less than it is known to
-    assert Limit.check("peak", 0.9999, 1.0, "upper", "m", value_tolerance=1e-4).satisfied
-    assert Limit.check("peak", 0.99995, 1.0, "upper", "m").satisfied  # an exact value: the bound alone
-    assert not Limit.check("margin", 1.00005, 1.0, "lower", "s", value_tolerance=1e-4).satisfied
-    assert Limit.check("margin", 1.0002, 1.0, "lower", "s", value_tolerance=1e-4).satisfied
-    assert Limit.check("peak", 0.99995, 1.0, "upper", "m", value_tolerance=1e-4).to_dict()["value_tolerance"] == 1e-4
+    assert Limit.check(K("gap_error", "gust"), 0.9999, 1.0, "upper", "m", value_tolerance=1e-4).satisfied
+    assert Limit.check(K("gap_error", "gust"), 0.99995, 1.0, "upper", "m").satisfied  # an exact value: the bound alone
+    assert not Limit.check(K("delay_margin"), 1.00005, 1.0, "lower", "s", value_tolerance=1e-4).satisfied
+    assert Limit.check(K("delay_margin"), 1.0002, 1.0, "lower", "s", value_tolerance=1e-4).satisfied
+    assert Limit.check(K("gap_error", "gust"), 0.99995, 1.0, "upper", "m", value_tolerance=1e-4).to_dict()["value_tolerance"] == 1e-4
+
+
+def test_a_limit_is_named_by_its_key_and_the_label_is_derived_never_parsed():
+    """The label of every kind of key, and a plain string refused: nothing downstream reads a limit's name for meaning."""
+    assert K("gap_error", "gust").label == "peak gap error, gust"
+    assert K("coil_current", "step", channel="heave").label == "heave: peak coil current, step"
+    assert K("gap_error", "step_passing", module=3).label == "vehicle peak gap error, step_passing, module 3"
+    assert K("smallest_gap", "gust", module=2, car="nonlinear").label == "car (nonlinear): smallest air gap, gust, module 2"
+    assert K("gain_range", variable="Ki").label == "Ki within tune.gain_range of the closed form"
+    key = K("sc_ramp_rate", "combined", channel="f1_roll")
+    assert K.from_dict(key.to_dict()) == key and hash(key) == hash(K.from_dict(key.to_dict()))
+    assert Limit.check(key, 1.0, 2.0, "upper", "A/s").to_dict()["key"] == {"kind": "sc_ramp_rate", "scenario": "combined",
+                                                                           "channel": "f1_roll"}
+    with pytest.raises(TypeError):
+        Limit.check("peak gap error, gust", 1.0, 1.0, "upper", "m")
+    with pytest.raises(ValueError):
+        K("gap")

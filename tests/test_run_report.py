@@ -227,8 +227,12 @@ def test_a_failing_stage_is_data_and_the_run_goes_on(tmp_path, monkeypatch):
     _fast_vehicle(monkeypatch)
     code = main(["run", str(CLOSED_FORM), "--out", str(tmp_path)])
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert code == 1 and s["exit_code"] == 1 and s["status"] == "design_failure"
+    # A crash is a bug, never a design failure: exit 4, recorded as error, with its whole traceback beside the summary.
+    assert code == 4 and s["exit_code"] == 4 and s["status"] == "error"
     assert s["stages"]["tune"]["status"] == "error" and "solver exploded" in s["stages"]["tune"]["message"]
+    assert s["stages"]["tune"]["exit_code"] == 4
+    saved = (tmp_path / "traceback-tune.txt").read_text()
+    assert "RuntimeError: solver exploded" in saved and "def broken" not in saved and "in broken" in saved
     # Later stages go on with the design that exists.
     assert s["stages"]["certificate"]["status"] == "ok" and list(s["certificate"]) == ["analytic"]
     assert list(s["vehicle"]) == ["analytic"]
@@ -272,7 +276,7 @@ TOLERANCES = (
     # The nonlinear module check is an adaptive integration whose step sequence moves with the last bits of its inputs
     # (its budget is a count of evaluations, vehicle/_nonlinear.py): its figures are compared at 1e-3.
     ("vehicle/*/nonlinear/*", 1e-3, 1e-9),
-    # IPOPT stops at its tolerance: the tuned gains and everything evaluated on them agree to about 1e-6; 1e-4 leaves room.
+    # SLSQP stops at its tolerance (and the KKT check at its own): the tuned gains and everything evaluated on them agree to about 1e-6; 1e-4 leaves room.
     ("tune/*", 1e-4, 0), ("robustness/tuned/*", 1e-4, 0), ("certificate/tuned/*", 1e-4, 0), ("vehicle/tuned/*", 1e-4, 0),
     # Certified decay rates come from a bisection with rtol 1e-8 and a back-off of up to 2e-5.
     ("certificate/*", 1e-4, 0),
@@ -481,8 +485,8 @@ def test_the_run_verdict_follows_its_worst_stage():
     assert RunVerdict.of(skipped).exit_code == 0
     failed = dict(ok, certificate=StageRecord("failed", "not certified", 1))
     assert RunVerdict.of(failed) == RunVerdict("design_failure", 1, True)
-    crashed = dict(ok, vehicle=StageRecord("error", "ValueError: x", 1, traceback=("...",)))
-    assert RunVerdict.of(crashed).exit_code == 1 and "traceback" in crashed["vehicle"].to_dict()
+    crashed = dict(failed, vehicle=StageRecord("error", "ValueError: x", 4, traceback=("...",)))
+    assert RunVerdict.of(crashed) == RunVerdict("error", 4, True) and "traceback" in crashed["vehicle"].to_dict()
     bad_input = dict(failed, tune=StageRecord("failed", "bad key", 2))
     assert RunVerdict.of(bad_input) == RunVerdict("design_failure", 2, True)
     partial = {name: ok[name] for name in STAGES[:3]}

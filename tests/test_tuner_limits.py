@@ -117,15 +117,16 @@ def test_ramp_rate_output_is_the_derivative_of_the_superconducting_current(close
 def test_check_is_strict_and_names_its_delay_model(closed_form):
     """Every limit row: satisfied exactly when value is within its bound; a margin and a delay model always."""
     problem, _, gains = closed_form
-    tuner = Tuner(problem)
-    rows = tuner.check(gains)
+    rows = Tuner(problem).posing.check(gains).limits
     assert rows
     for c in rows:
         if c.name == "closed-loop stability":
             continue
-        inside = c.value <= c.bound if c.sense == "upper" else c.value >= c.bound
+        # Strictly, with the value's stated accuracy to spare.
+        known = c.value * (1 + c.value_tolerance) if c.sense == "upper" else c.value * (1 - c.value_tolerance)
+        inside = known <= c.bound if c.sense == "upper" else known >= c.bound
         assert c.satisfied is inside
-        assert (c.margin_to_bound >= 0) is inside
+        assert (c.margin_to_bound >= 0) is (c.value <= c.bound if c.sense == "upper" else c.value >= c.bound)
         assert c.delay_model and ("exact" in c.delay_model or "Pade" in c.delay_model)
     names = {c.name for c in rows}
     assert {"peak superconductor ramp rate, step", "peak superconductor ramp rate, combined"} <= names
@@ -172,10 +173,11 @@ def _eigen_crossing_gain(loop, up: bool) -> float:
 
 @pytest.mark.slow
 def test_gain_margins_damping_and_decay_rate_are_nlp_rows():
-    """Item 4: both gain margins, the damping minimum and the decay rate carry the NLP's own value; the
-    binding upper gain margin is backed off until the check passes strictly; each figure agrees with an
-    independent one: gain margins by eigenvalue bisection on a finer Pade cascade of the delay (6 x 3),
-    damping and decay rate from the eigenvalues of each model's closed loop."""
+    """Both gain margins, the damping minimum and the decay rate are NLP rows and carry the NLP's own value;
+    the NLP reads the same exact delay as the check, so a binding upper gain margin lands at its bound less its
+    stated accuracy, with no back-off; each figure agrees with an independent one: gain margins by eigenvalue
+    bisection on a finer Pade cascade of the delay (6 x 3), damping and decay rate from the eigenvalues of each
+    model's closed loop."""
     from maglev_opt.model.magnet import OperatingPoint
 
     problem = worksheet('constraints.gain_margin_upper=2.5', 'constraints.gain_margin_lower=0.3',
@@ -188,11 +190,11 @@ def test_gain_margins_damping_and_decay_rate_are_nlp_rows():
         c = rows[name]
         assert c.satisfied and (c.value >= c.bound if c.sense == "lower" else c.value <= c.bound)
         assert c.nlp_value is not None
+        # One delay model in the NLP and the check: the NLP's value is the check's, to the check's accuracy.
+        assert c.nlp_value == pytest.approx(c.value, rel=1e-8)
     upper = rows["upper gain margin"]
-    assert upper.active and upper.value > upper.bound  # strictly, after backing off
-    # The NLP reads the Pade-2 model; the check the exact delay: close, not equal.
-    assert upper.nlp_value == pytest.approx(upper.value, rel=2e-2)
-    assert rows["lower gain margin"].nlp_value == pytest.approx(rows["lower gain margin"].value, rel=2e-2)
+    assert upper.active and upper.value > upper.bound
+    assert upper.value == pytest.approx(upper.bound, rel=1e-6)  # at its bound, less its stated accuracy
     fine = tuner.model.with_delay_sections(3, 6)
     plant = tuner.model.plant
     worst_up, worst_low, worst_damping, worst_rate = math.inf, 0.0, math.inf, math.inf

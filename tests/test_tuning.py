@@ -68,19 +68,27 @@ def test_unreachable_spec_exits_1_with_least_violation(tmp_path, capsys):
     r = json.loads(captured.out)
     assert r["status"] == "no_feasible_design_found"
     least = r["solver"]["least_violation"]
-    assert "peak gap error, gust" in least["binding_limits"] and least["starts"] == 3
+    # The feasibility phase is global whatever tune.starts says: the screen's least-violating stable points over the
+    # whole box (and the objective phase's best where the multistart ran first; here every screened design misses
+    # the gust bound by far, so the min-max runs first).
+    from maglev_opt.design.tuning import FEASIBILITY_STARTS
+    assert "peak gap error, gust" in least["binding_limits"] and least["starts"] == FEASIBILITY_STARTS
+    assert least["screened"] >= FEASIBILITY_STARTS
     # The reported least violation is the independent check's, at the reported design: the largest relative
-    # excess over the upper bounds, each peak taken as large as its refinement tolerance allows.
+    # excess over the bounds (value / bound - 1 above an upper one, bound / value - 1 below a lower one), each value
+    # taken as far to the wrong side as its tolerance allows.
     def excess(c):
-        return c["value"] * (1 + c["value_tolerance"]) / c["bound"] - 1
+        if c["sense"] == "upper":
+            return c["value"] * (1 + c["value_tolerance"]) / c["bound"] - 1
+        return c["bound"] / (c["value"] * (1 - c["value_tolerance"])) - 1
 
-    upper = [c for c in r["constraints"] if c["sense"] == "upper" and c["bound"] > 0]
-    assert least["least_max_normalized_violation"] == pytest.approx(max(map(excess, upper)), rel=1e-12)
-    # At a min-max point the limits that fight are level: the gust gap is one of them (the ramp rate that a stiffer
-    # integrator needs is the other, measured), each within a factor 2 of the largest excess.
+    bounded = [c for c in r["constraints"] if c["bound"] > 0 and c["value"] > 0]
+    assert least["least_max_normalized_violation"] == pytest.approx(max(map(excess, bounded)), rel=1e-12)
+    # At a min-max point the limits that fight are level: the gust gap is one of them, each within a factor 2 of
+    # the largest excess.
     gust = next(c for c in r["constraints"] if c["name"] == "peak gap error, gust")
     assert excess(gust) >= 0.5 * least["least_max_normalized_violation"]
-    assert all(excess(next(c for c in upper if c["name"] == n)) >= 0.5 * least["least_max_normalized_violation"]
+    assert all(excess(next(c for c in bounded if c["name"] == n)) >= 0.5 * least["least_max_normalized_violation"]
                for n in least["binding_limits"])
     assert least["least_max_normalized_violation"] > 1.0  # 0.00001 in is out of reach by far
     assert least["gains"]["Ki"] == pytest.approx(r["gains"]["Ki"], rel=1e-12)
@@ -197,39 +205,3 @@ def test_worksheet_closed_form_breaks_limits_the_tuned_design_meets(worksheet_tu
 @pytest.fixture(scope="module")
 def worksheet_tuner():
     return Tuner(load_problem(ROOT / "problems" / "worksheet.toml"))
-
-
-def test_cached_solver_bounds_follow_the_tightening(worksheet_tuner):
-    """A solver cached for a selection must not keep the bounds of an earlier tightening."""
-    tu = worksheet_tuner
-    ref = tu._reference(tu.model.plant)
-    params = tu._parameters(tu.model.plant, ref)
-    x0 = tu._screen(params, 1)[0]
-    values = tu._all_rows(x0, params)
-    selection = tu._select(tu._closeness(values, x0))
-    tu._tightening = {}
-    _, _, ub_plain, layout = tu._solver_for(selection, warm=False)
-    tu._tightening = {"peak coil current, step": 0.9}
-    _, _, ub_tight, _ = tu._solver_for(selection, warm=False)
-    tu._tightening = {}
-    step = [g for g in tu._rows.groups if g.name == "peak coil current, step"][0]
-    in_step = np.array([step.start <= k < step.stop for _, k, _ in layout])
-    assert in_step.any()
-    assert np.allclose(ub_plain[in_step], 1.0) and np.allclose(ub_tight[in_step], 0.9)
-    assert np.array_equal(ub_plain[~in_step], ub_tight[~in_step])
-
-
-def test_tightening_is_set_from_the_samples_shortfall_not_compounded(worksheet_tuner):
-    from maglev_opt.design.tuning import TuneResult
-
-    tu = worksheet_tuner
-    tu._tightening = {"peak coil current, step": 0.944}
-    from maglev_opt.results import Limit
-
-    violated = Limit.check("peak coil current, step", 15200.0, 15000.0, "upper", "A", nlp_value=0.944 * 15000.0)
-    assert not violated.satisfied
-    result = TuneResult(TuneStatus.NOT_VERIFIED, None, None, [violated], {}, {}, {}, [])
-    assert tu._tighten(result)
-    expected = 0.944 * 15000.0 / 15200.0 * (1 - 0.2 * tu.spec.verify_tolerance)
-    assert tu._tightening["peak coil current, step"] == pytest.approx(expected, rel=1e-12)
-    tu._tightening = {}

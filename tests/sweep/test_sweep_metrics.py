@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from helpers_sweep import problem
 
+from maglev_opt.analysis.limits import ACCURACY
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.certify import hinf_norm
 from maglev_opt.jobs.analytic import analytic_study
@@ -20,12 +21,30 @@ def study(request):
     return analytic_study(problem(*(DYNAMICS if request.param == "dynamics" else IDEAL)))
 
 
-def test_scenario_peaks_are_the_analytic_jobs_peaks_to_the_last_digit(study):
-    got = scenario_peaks(study.evaluation.system, worksheet_scenarios(study.problem))
-    for name, ref in study.evaluation.metrics.items():
-        # one exact peaks() behind both: identical, not merely close
-        assert got[f"{name}_peak_gap_error"] == ref["peak_gap_error"], name
-        assert got[f"{name}_peak_coil_current"] == ref["peak_coil_current"], name
+def _sweep_peaks(study):
+    design = study.design
+    return scenario_peaks(study.model, design.gains.vector, study.model.plant, worksheet_scenarios(study.problem))
+
+
+def test_scenario_peaks_are_the_checks_and_agree_with_an_exact_reference(study):
+    """The sweep's peaks are the pure check's (the accurate delay model): without a delay they are the analytic
+    job's exact peaks; with one, an exact matrix-exponential search on a Pade cascade (4 x 4) of the delay."""
+    from maglev_opt.analysis.responses import ExactPeaks
+
+    got = _sweep_peaks(study)
+    if study.model.delay == 0.0:
+        system = study.evaluation.system
+    else:
+        system = study.model.with_delay_sections(4, 4).closed_loop(study.design.gains.vector)  # higher cascades defeat expm
+    exact = ExactPeaks(system, ("gap_error", "coil_ampere_turns"))
+    # Each peak to its stated accuracy (the delay model's, with a delay).
+    rel = ACCURACY["smooth"] if study.model.delay == 0.0 else ACCURACY["delayed"]
+    for name, scenario in worksheet_scenarios(study.problem).items():
+        ref = {out: max(abs(exact.peaks(v)[out][1]) for v in (scenario, *scenario.variants)) for out in exact.outputs}
+        assert got[f"{name}_peak_gap_error"] == pytest.approx(ref["gap_error"], rel=rel), name
+        assert got[f"{name}_peak_coil_current"] == pytest.approx(ref["coil_ampere_turns"], rel=rel), name
+        if study.model.delay == 0.0:  # the same loop as the analytic job's: its reported figures
+            assert got[f"{name}_peak_gap_error"] == pytest.approx(study.evaluation.metrics[name]["peak_gap_error"], rel=1e-10)
 
 
 def test_peaks_against_a_fine_exact_grid(study):

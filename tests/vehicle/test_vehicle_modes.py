@@ -242,8 +242,10 @@ def test_tuner_model_set_names_every_vehicle_mode():
     assert [m.scenarios for m in modes] == [("gust",), (), (), ()]
     tuner = Tuner(problem, vehicle_modes=modes)
     assert len(tuner.all_factors) == 9 * 5
-    labels = [m[0] for m in tuner.model_modes]
+    labels = [m.mode for m in tuner.models]
     assert labels == ["module loop"] * 9 + ["heave"] * 9 + ["sway"] * 9 + ["pitch"] * 9 + ["yaw"] * 9
+    # The scenarios each model carries: every one in the module loop, a mode only what reaches it as it is.
+    assert [m.scenarios for m in tuner.models][::9] == [None, ("gust",), (), (), ()]
     b = math.radians(35)
     sway = tuner.all_factors[18]  # the sway mode at the nominal box point: 1/sin^2(35 deg), Kz less the fringing spring
     assert sway[0] == pytest.approx(1 / math.sin(b) ** 2, rel=1e-12) and sway[1] == pytest.approx(1 - modes[1].passive_stiffness, rel=1e-12)
@@ -263,7 +265,7 @@ def test_heave_model_of_the_tuner_is_what_every_module_sees_under_the_gust_on_th
     model = loop_model(problem)
     p = model.plant
     tuner = Tuner(problem, vehicle_modes=tuning_modes(problem))
-    fm, fk, fi = tuner.all_factors[tuner.model_modes.index(next(m for m in tuner.model_modes if m[0] == "heave"))]
+    fm, fk, fi = next(m for m in tuner.models if m.mode == "heave").factors
     single = model.closed_loop(TUNED, OperatingPoint(p.mass * fm, p.stiffness * fk, p.current_gain * fi, "heave"))
     gust = worksheet_scenarios(problem)["gust"]
     mine = simulate(single, gust)
