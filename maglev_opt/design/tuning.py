@@ -278,10 +278,11 @@ class Tuner:
             ref = self.reference(plant)
         except DesignFailure as exc:
             return self._failure(TuneStatus.FAILED, f"no closed-form reference: {exc}")
-        if self.closed_form:
-            return self._solve_closed_form(plant, ref, warm_start)
-        say = progress or (lambda text: None)
         started = time.perf_counter()
+        if self.closed_form:
+            self._posed_s = 0.0  # its NLP is built once, in __init__ (build_time_s)
+            return self._timed(self._solve_closed_form(plant, ref, warm_start), started)
+        say = progress or (lambda text: None)
         rows = self.rows(plant, bound_scale=scale)
         self._posed_s = time.perf_counter() - started
         lb, ub = self.bounds(rows)
