@@ -205,3 +205,51 @@ def test_worksheet_closed_form_breaks_limits_the_tuned_design_meets(worksheet_tu
 @pytest.fixture(scope="module")
 def worksheet_tuner():
     return Tuner(load_problem(ROOT / "problems" / "worksheet.toml"))
+
+
+def _decentralized(objective: str):
+    return load_problem(ROOT / "problems" / "worksheet.toml", ['controller.structure="decentralized"', f'tune.objective="{objective}"'])
+
+
+def test_ise_objective_is_the_quadrature_of_the_gust_response_and_its_gradient_the_differences():
+    """tune.objective = "ise_gust": the check's integral of the squared gap error after the gust step, at the closed
+    form, against a quadrature of the same loop's modal response (an eigendecomposition, not a Lyapunov equation);
+    the NLP's gradient against central differences; the tuned design no worse than the closed form."""
+    import scipy.integrate
+
+    from maglev_opt.analysis.check import _ise, time_structure
+    from maglev_opt.design.rows import _batches
+
+    tuner = Tuner(_decentralized("ise_gust"))
+    rows = tuner.rows()
+    closed = rows.param.gains(np.zeros(rows.n_z))
+    (A, B, C, _), _ = _batches([("peak", time_structure(tuner.model), tuner.model.loop_parameters)], closed, rows.P[:, :1],
+                               tuner.model.loop_parameters)[0]
+    force = next(s for s in tuner.limit_spec.scenarios if s.name == "gust").values[0][0]
+    lam, V = np.linalg.eig(A[0])
+    x_ss = -np.linalg.solve(A[0], B[0][:, 0] * force)
+    weights = (C[0][0] @ V) * np.linalg.solve(V, x_ss)  # e(t) = -sum_i w_i exp(lam_i t): the error decays to 0
+    squared = lambda t: float(np.sum(weights * np.exp(lam * t)).real) ** 2  # noqa: E731
+    edges = [0.0, 1e-3, 1e-2, 0.1, 1.0, 10.0]
+    quadrature = sum(scipy.integrate.quad(squared, a, b, limit=400, epsabs=0, epsrel=1e-10)[0] for a, b in zip(edges, edges[1:]))
+    value = _ise(A[0], B[0], C[0], force)
+    assert value > 0 and value == pytest.approx(quadrature, rel=1e-6)
+    assert rows.ise(np.zeros(rows.n_z))[0] == pytest.approx(value, rel=1e-9)
+    z = np.array([0.1, -0.05, 0.2])[: rows.n_z]
+    _, gradient = rows.ise(z)
+    differences = [(rows.ise(z + 1e-6 * e)[0] - rows.ise(z - 1e-6 * e)[0]) / 2e-6 for e in np.eye(rows.n_z)]
+    assert gradient == pytest.approx(differences, rel=1e-5)
+    result = tuner.solve()
+    assert result.status == TuneStatus.OPTIMAL and not result.violated
+    assert 0 < result.objective <= value * (1 + 1e-9)
+
+
+def test_max_decay_rate_multistart_keeps_the_largest_rate():
+    """tune.objective = "max_decay_rate" is maximised: the design is the polished start with the largest decay rate,
+    at least every converged coarse start's (the multistart once ranked the rates as if they were minimised)."""
+    result = Tuner(_decentralized("max_decay_rate")).solve()
+    assert result.status == TuneStatus.OPTIMAL and not result.violated
+    stats = result.solver["multistart"]
+    coarse = [o for o, s in zip(stats["coarse_objectives"], stats["coarse_statuses"]) if o is not None and "success" in s]
+    assert coarse and result.objective >= max(coarse) * (1 - 1e-3)
+    assert result.objective == max(p["objective"] for p in stats["polished"] if p["status"] == "optimal")

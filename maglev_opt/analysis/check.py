@@ -162,8 +162,11 @@ def _ise(A, B, C, size: float) -> float:
 
     b, c = B[:, 0] * size, C[0]
     x_ss = -np.linalg.solve(A, b)
-    W = scipy.linalg.solve_continuous_lyapunov(A.T, -np.outer(c, c))
-    return float(x_ss @ W @ x_ss)
+    # Balanced first: the Pade cascade's loop matrix spans ~15 decades (|A| ~ 5e15 on the worksheet), where
+    # Bartels-Stewart perturbs it into a wrong, even negative, integral (tests/test_tuning.py checks a quadrature).
+    Ab, (sc, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    W = scipy.linalg.solve_continuous_lyapunov(Ab.T, -np.outer(c * sc, c * sc))
+    return float((x_ss / sc) @ W @ (x_ss / sc))
 
 
 def check(loop, gains, models, spec: LimitSpec, *, plant=None) -> LimitTable:

@@ -548,13 +548,19 @@ class Rows:
         force = float(gust.values[0][0])
         A, b, c = A[0], B[0][:, 0] * force, C[0][0]
         x = -np.linalg.solve(A, b)
-        Q = scipy.linalg.solve_continuous_lyapunov(A.T, -np.outer(c, c))
-        Pm = scipy.linalg.solve_continuous_lyapunov(A, -np.outer(x, x))
-        value = float(x @ Q @ x)
+        # In balanced coordinates (A = S A_b S^-1, S diagonal): the Pade cascade's loop matrix spans ~15 decades
+        # (|A| ~ 5e15 on the worksheet), where Bartels-Stewart perturbs it into a wrong (even negative) ISE; balanced
+        # it agrees with the modal sum and a quadrature to 1e-12 and 3e-6 (measured).
+        Ab, (sc, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+        xb, cb = x / sc, c * sc
+        Q = scipy.linalg.solve_continuous_lyapunov(Ab.T, -np.outer(cb, cb))
+        Pm = scipy.linalg.solve_continuous_lyapunov(Ab, -np.outer(xb, xb))
+        value = float(xb @ Q @ xb)
         grad = np.zeros(4)
         for p in range(4):
             dx = -np.linalg.solve(A, dA[0, p] @ x + dB[0, p][:, 0] * force)
-            grad[p] = 2 * x @ Q @ dx + 2 * np.trace(Q @ dA[0, p] @ Pm) + 2 * c @ Pm @ dC[0, p][0]
+            dAb = dA[0, p] * (sc[None, :] / sc[:, None])
+            grad[p] = 2 * xb @ Q @ (dx / sc) + 2 * np.trace(Q @ dAb @ Pm) + 2 * cb @ Pm @ (dC[0, p][0] * sc)
         return value, grad @ self.param.jacobian(z)
 
     # ------------------------------------------------------------------ evaluation
