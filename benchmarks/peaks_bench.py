@@ -206,9 +206,13 @@ def goal_rows(repeats: int = 3) -> list[tuple[str, str, str, bool]]:
         sweep_s, _ = _timed([*_cli(), "sweep", str(SWEEP), "--workers", "2", "--out", d, "--quiet", "--set", "sweep.mass_points=5",
                              "--set", "sweep.nominal_gap_points=5"], ok=(0, 1))
     rows.append(("tuned 5x5 of problems/sweep.toml, 2 workers [s]", f"{sweep_s:.3g}", "<= 30", sweep_s <= 30))
-    api_s = statistics.median(_timed([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_api.py"])[0]
-                              for _ in range(max(1, repeats - 2)))
-    rows.append(("README session, tests/test_api.py (whole pytest process) [s]", f"{api_s:.3g}", "<= 10", api_s <= 10))
+    # The README's session as tests/test_api.py runs it verbatim, alone in a pytest process; then the whole file (the
+    # session and the API's other tests). The row is read as the whole file: the stricter of the two.
+    pytest = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"]
+    session_s = statistics.median(_timed([*pytest, "tests/test_api.py", "-k", "readme_session_runs_verbatim"])[0] for _ in range(repeats))
+    api_s = statistics.median(_timed([*pytest, "tests/test_api.py"])[0] for _ in range(repeats))
+    rows.append((f"README session, tests/test_api.py (whole pytest process; the session's test alone {session_s:.3g} s) [s]",
+                 f"{api_s:.3g}", "<= 10", api_s <= 10))
     return rows
 
 
