@@ -368,7 +368,16 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
     stability["full_loop_spectral_abscissa"] = vehicle.spectral_abscissa
     if modes:
         unstable = [m for m in modes["modes"] if m["spectral_abscissa"] >= 0]
-        stability["unstable_modes"] = [m["name"] for m in unstable]
+        # The verdict is the whole loop's. A mode's loop alone is exact where the car decouples into its modes (the
+        # worksheet's modules); on a frame car the couplings it leaves out can stabilize it (the Transrapid's lateral
+        # group reads +2,265 1/s alone in a stable 150-state loop): a stable car has no unstable mode, and such a
+        # loop is listed apart, as what it is.
+        stability["unstable_modes"] = [] if stability["stable"] else [m["name"] for m in unstable]
+        if stability["stable"] and unstable:
+            stability["mode_loops_unstable_alone"] = {
+                "modes": [m["name"] for m in unstable], "spectral_abscissa": [m["spectral_abscissa"] for m in unstable],
+                "meaning": "each of these mode loops, taken alone (the couplings between modes left out), is unstable; the whole "
+                           "coupled loop is stable (its spectral abscissa above), so the car has no unstable mode"}
         if unstable and "reason" in stability:
             worst = max(unstable, key=lambda m: m["spectral_abscissa"])
             detail = f", mass factor {worst['mass_factor']:.3g}" if worst.get("mass_factor") is not None else ""

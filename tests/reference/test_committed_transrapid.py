@@ -1,8 +1,8 @@
 """The committed second reference vehicle (results/transrapid, `make results`): a Transrapid-type section on levitation
 frames, checked against its problem file and recomputed where that is cheap.
 
-The committed run took 37 minutes (2197 s on 2 cores: tune 199 s, vehicle 113 s for the 150-state car, export 1832 s
-for 20 channels); these tests check what it wrote: that it is the committed problem's, the car's eigenvalues rebuilt from the committed gains, the
+The committed run took about 14 minutes (856 s on 2 cores: tune 16 s, vehicle 65 s for the 150-state car, export
+741 s for 20 channels); these tests check what it wrote: that it is the committed problem's, the car's eigenvalues rebuilt from the committed gains, the
 derived channels, the frame-body ride trade and the assumed values in the report.
 """
 
@@ -90,3 +90,21 @@ def test_the_judged_design_is_the_problems_own_controllers(committed):
     else:
         assert choice["design"] == "analytic_modal" and "modal controller" in choice["reason"]
     assert summary["vehicle"][choice["design"]]["structure"] == "modal"
+
+
+def test_a_stable_car_names_no_unstable_mode(committed):
+    """The verdict is the whole 150-state loop's: a stable design lists no unstable mode. The lateral group's mode loop
+    alone (the couplings between modes left out) is unstable in the tuned design; it is listed apart, as that."""
+    summary, _ = committed
+    for name, v in summary["vehicle"].items():
+        if not isinstance(v, dict) or "stability" not in v:
+            continue
+        stability = v["stability"]
+        alone = [m["name"] for m in v["modes"]["modes"] if m["spectral_abscissa"] >= 0]
+        if stability["stable"]:
+            assert stability["spectral_abscissa"] < 0 and stability["unstable_modes"] == [], name
+            assert stability.get("mode_loops_unstable_alone", {}).get("modes", []) == alone, name
+        else:
+            assert stability["spectral_abscissa"] >= 0 and stability["unstable_modes"] == alone, name
+    judged = summary["vehicle"][summary["vehicle_choice"]["design"]]["stability"]
+    assert judged["stable"] and judged["mode_loops_unstable_alone"]["modes"], "the case this guards: a stable car, a lone mode loop unstable"
