@@ -90,10 +90,6 @@ class LimitSpec:
         return tuple(i for i in self.items if i.key.kind in kinds)
 
     @property
-    def time_items(self) -> tuple[LimitItem, ...]:
-        return self.of_kind(*TIME_KINDS)
-
-    @property
     def scenario_names(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.scenarios)
 

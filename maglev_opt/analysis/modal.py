@@ -643,15 +643,6 @@ def refine_peaks(loops: ModalLoops, scenarios: ScenarioSet, peaks: Peaks, lo: np
     return Peaks(m, o, s, best_t, best_v, edge)
 
 
-def _divided(lam: np.ndarray, f: np.ndarray, df: np.ndarray) -> np.ndarray:
-    """Divided differences F[i, k] = (f_i - f_k) / (lam_i - lam_k), the mean of df_i and df_k on and near the diagonal."""
-    dl = lam[..., :, None] - lam[..., None, :]
-    near = np.abs(dl) <= 1e-7 * np.maximum(np.abs(lam[..., :, None]), np.abs(lam[..., None, :])) + 1e-300
-    with np.errstate(divide="ignore", invalid="ignore"):
-        F = (f[..., :, None] - f[..., None, :]) / np.where(near, 1.0, dl)
-    return np.where(near, 0.5 * (df[..., :, None] + df[..., None, :]), F)
-
-
 def eigenbasis_derivatives(loops: ModalLoops, dA: np.ndarray) -> np.ndarray:
     """W^-1 dA W per model and parameter, (M, r, n, n): the derivative of A in its eigenbasis. Its diagonal is the
     eigenvalues' derivatives (simple eigenvalues)."""
