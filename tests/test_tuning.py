@@ -253,3 +253,20 @@ def test_max_decay_rate_multistart_keeps_the_largest_rate():
     coarse = [o for o, s in zip(stats["coarse_objectives"], stats["coarse_statuses"]) if o is not None and "success" in s]
     assert coarse and result.objective >= max(coarse) * (1 - 1e-3)
     assert result.objective == max(p["objective"] for p in stats["polished"] if p["status"] == "optimal")
+
+
+def test_a_limit_missed_only_by_the_checks_widened_tolerance_is_no_infeasibility():
+    """The Transrapid's f1_heave on its 4 kHz delay-shifted loop: the optimum holds the combined coil at the bound less
+    the stated accuracy, where the check, against Pade-28, knows the value only to ~7e-9 and read a miss of 4e-9;
+    every min-max start ended on that edge, and the channel was reported no_feasible_design_found. Re-posed at the
+    check's own tolerance, the polish meets every limit strictly: optimal, the coil within its bound."""
+    from maglev_opt.design.sampled_tuning import sampling_model
+    from maglev_opt.vehicle import channel_set
+
+    problem = load_problem(ROOT / "problems" / "transrapid.toml")
+    channel = next(c for c in channel_set(problem).channels if c.name == "f1_heave")
+    result = Tuner(problem, model=sampling_model(problem, 4000.0), channel=channel.mode).solve()
+    assert result.status == TuneStatus.OPTIMAL and not result.violated
+    assert any("widened tolerances" in m for m in result.messages) and result.solver["widened_tolerances"]
+    coil = next(c for c in result.constraints if c.name == "peak coil current, combined")
+    assert coil.satisfied and coil.value * (1 + coil.value_tolerance) <= coil.bound

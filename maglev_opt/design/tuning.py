@@ -310,7 +310,7 @@ class Tuner:
             say("every screened design misses a limit by far: the feasibility phase first")
             first = self._feasibility(rows, plant, ref, scale, lb, ub, None, say)
             if first.gains is None or first.violated:
-                return self._timed(first, started, notes)
+                return self._timed(self._inside_widened_tolerances(first, plant, ref, scale, lb, ub), started, notes)
             extra = [np.asarray(first.warm_start["x"], dtype=float)]
         result = self._multistart(rows, plant, ref, scale, lb, ub, say, extra)
         if extra and not _better(result, first, self.spec.objective == "max_decay_rate"):
@@ -318,7 +318,38 @@ class Tuner:
         if not result.ok and result.gains is not None and result.violated and not extra:
             say("feasibility phase")
             result = self._feasibility(rows, plant, ref, scale, lb, ub, result, say)
-        return self._timed(result, started, notes)
+        return self._timed(self._inside_widened_tolerances(result, plant, ref, scale, lb, ub), started, notes)
+
+    def _inside_widened_tolerances(self, result: TuneResult, plant, ref, scale, lb, ub) -> TuneResult:
+        """``result``, or its re-polish where the check missed limits only by a tolerance it widened.
+
+        The rows hold each limit at its bound less the *stated* accuracy; where the check could not vouch for that
+        accuracy at the point (a peak of a delay-shifted loop against Pade-28), it widens the value's tolerance, and an
+        optimum at the bound then misses by a few 1e-9 although its value is within the bound: every design of the
+        min-max then ends on that edge, and "no feasible design" would be false. The limits so missed are re-posed at
+        the check's own tolerance (bound_scale) and the point polished once from there."""
+        if result.ok or result.gains is None or not result.violated or result.warm_start is None:
+            return result
+        within = {}
+        for c in result.violated:
+            if c.key.kind == "gain_range" or c.value is None or not (math.isfinite(c.value) and c.value_tolerance > 0):
+                return result
+            if (c.value > c.bound) if c.sense == "upper" else (c.value < c.bound):
+                return result  # a real miss, not only its tolerance
+            factor = 1.0 / (1.0 + c.value_tolerance + 2 * ROW_TOLERANCE) if c.sense == "upper" else 1.0 - c.value_tolerance - 2 * ROW_TOLERANCE
+            within[c.key] = scale.get(c.key, 1.0) * factor
+        tighter = {**scale, **within}
+        rows = self.rows(plant, bound_scale=tighter)
+        x0 = np.clip(np.asarray(result.warm_start["x"], dtype=float), lb, ub)
+        polished = self._result(self._solve_from(rows, x0, lb, ub), rows, plant, ref, tighter, {})
+        if not polished.ok:
+            return result
+        message = (f"polished inside the check's widened tolerances of {', '.join(k.label for k in within)} (the check "
+                   f"knew the value at the point before only to {max(c.value_tolerance for c in result.violated):.2g} "
+                   "relative, wider than the rows' stated accuracy, and missed the bound by that alone)")
+        return replace(polished, messages=polished.messages + (message,),
+                       solver=dict(polished.solver, multistart=result.solver.get("multistart"),
+                                   feasibility=result.solver.get("feasibility"), widened_tolerances=True))
 
     def _timed(self, result: TuneResult, started: float, notes=()) -> TuneResult:
         """``result`` with the whole solve's wall time (every start and phase) and the time to pose its NLP (the rows at

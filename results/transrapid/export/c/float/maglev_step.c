@@ -96,9 +96,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a084, a085, a086, a087, a088, a089, a090, a091, a092, a093, a094, a095;
   casadi_real a096, a097, a098, a099, a100, a101, a102, a103, a104;
   a000=arg[0]? arg[0][0] : 0;
-  a001=4.0024243690089743e-02;
+  a001=4.0024243691563273e-02;
   a002=5.0000000000000000e-01;
-  a003=2.6924539023301974e+06;
+  a003=2.6924539022306944e+06;
   a004=arg[1]? arg[1][0] : 0;
   a005=(a002*a004);
   a006=arg[1]? arg[1][1] : 0;
@@ -110,7 +110,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a008=arg[1]? arg[1][3] : 0;
   a009=(a002*a008);
   a005=(a005+a009);
-  a009=6.5862791575751738e-03;
+  a009=6.5862791576930292e-03;
   a010=arg[2]? arg[2][0] : 0;
   a011=(a002*a010);
   a012=arg[2]? arg[2][1] : 0;
@@ -124,7 +124,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a011=(a011+a015);
   a009=(a009*a011);
   a005=(a005-a009);
-  a009=1.0844768285377286e-05;
+  a009=1.0844768285765398e-05;
   a011=arg[3]? arg[3][0] : 0;
   a015=(a002*a011);
   a016=arg[3]? arg[3][1] : 0;
@@ -170,7 +170,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a020=(a020-a021);
   a021=(a015*a020);
   a009=(a009+a021);
-  a021=2.5193032073235237e+06;
+  a021=2.5193032072405107e+06;
   a004=(a002*a004);
   a006=(a019*a006);
   a004=(a004+a006);
@@ -178,7 +178,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a004=(a004+a007);
   a008=(a019*a008);
   a004=(a004+a008);
-  a008=5.0278456753429278e-03;
+  a008=5.0278456754478465e-03;
   a010=(a002*a010);
   a012=(a019*a012);
   a010=(a010+a012);
@@ -188,7 +188,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a010=(a010+a014);
   a010=(a008*a010);
   a004=(a004-a010);
-  a010=6.3198080337661445e-06;
+  a010=6.3198080340299021e-06;
   a011=(a002*a011);
   a016=(a019*a016);
   a011=(a011+a016);
@@ -208,7 +208,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a016=(a003*a005);
   a014=(a015*a020);
   a016=(a016+a014);
-  a014=-2.5193032073235237e+06;
+  a014=-2.5193032072405107e+06;
   a013=(a014*a004);
   a016=(a016+a013);
   a016=casadi_fmax(a016,a011);
@@ -234,7 +234,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a005=casadi_fmin(a005,a018);
   a004=(a002*a005);
   a017=(a017+a004);
-  a004=5.3849078046603948e+06;
+  a004=5.3849078044613888e+06;
   a017=(a017/a004);
   a001=(a001*a017);
   a001=(a000+a001);
@@ -254,8 +254,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a004=(a001+a004);
   if (res[0]!=0) res[0][1]=a004;
   a004=arg[0]? arg[0][2] : 0;
-  a007=4.0024243690093324e-02;
-  a006=2.6924539023300493e+06;
+  a007=4.0024243691568852e-02;
+  a006=2.6924539022304611e+06;
   a022=arg[1]? arg[1][8] : 0;
   a023=(a002*a022);
   a024=arg[1]? arg[1][9] : 0;
@@ -267,7 +267,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a026=arg[1]? arg[1][11] : 0;
   a027=(a002*a026);
   a023=(a023+a027);
-  a027=6.5862791575752372e-03;
+  a027=6.5862791576932114e-03;
   a028=arg[2]? arg[2][8] : 0;
   a029=(a002*a028);
   a030=arg[2]? arg[2][9] : 0;
@@ -281,7 +281,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a029=(a029+a033);
   a029=(a027*a029);
   a023=(a023-a029);
-  a029=1.0844768285377493e-05;
+  a029=1.0844768285766000e-05;
   a033=arg[3]? arg[3][8] : 0;
   a034=(a002*a033);
   a035=arg[3]? arg[3][9] : 0;
@@ -384,7 +384,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a023=casadi_fmin(a023,a018);
   a022=(a002*a023);
   a033=(a033+a022);
-  a022=5.3849078046600986e+06;
+  a022=5.3849078044609223e+06;
   a033=(a033/a022);
   a039=(a007*a033);
   a039=(a004+a039);
@@ -724,7 +724,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a056=(a056*a041);
   a058=(a058-a056);
   a056=(a044*a058);
-  a041=-3.1125008596135741e+06;
+  a041=-3.1125008596070753e+06;
   a024=(a019*a024);
   a057=(a002*a057);
   a024=(a024+a057);
@@ -732,7 +732,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a024=(a024+a008);
   a042=(a019*a042);
   a024=(a024+a042);
-  a042=1.3277549695046940e-02;
+  a042=1.3277549695354537e-02;
   a055=(a019*a055);
   a043=(a002*a043);
   a055=(a055+a043);
@@ -742,7 +742,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a055=(a055+a047);
   a055=(a042*a055);
   a024=(a024-a055);
-  a055=4.4073331476110269e-05;
+  a055=4.4073331478152350e-05;
   a054=(a019*a054);
   a040=(a002*a040);
   a054=(a054+a040);
@@ -759,7 +759,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a054=(a019*a056);
   a061=2.5107603083640449e+06;
   a060=(a061*a058);
-  a040=3.1125008596135741e+06;
+  a040=3.1125008596070753e+06;
   a047=(a040*a024);
   a060=(a060+a047);
   a060=casadi_fmax(a060,a011);
@@ -786,7 +786,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a031=(a028+a031);
   if (res[0]!=0) res[0][8]=a031;
   a031=arg[0]? arg[0][9] : 0;
-  a024=1.3929461717946026e-02;
+  a024=1.3929461718520530e-02;
   a046=(a002*a009);
   a043=(a019*a016);
   a046=(a046+a043);
@@ -794,13 +794,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a046=(a046+a043);
   a043=(a019*a005);
   a046=(a046+a043);
-  a043=5.0386064146470474e+06;
+  a043=5.0386064144810215e+06;
   a046=(a046/a043);
   a008=(a024*a046);
   a008=(a031+a008);
   if (res[0]!=0) res[0][9]=a008;
   a008=arg[0]? arg[0][10] : 0;
-  a057=2.2164832346063287e-01;
+  a057=2.2164832346065136e-01;
   a062=(a019*a056);
   a063=(a002*a060);
   a062=(a062+a063);
@@ -808,7 +808,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a062=(a062+a063);
   a063=(a019*a058);
   a062=(a062+a063);
-  a063=6.2250017192271482e+06;
+  a063=6.2250017192141507e+06;
   a062=(a062/a063);
   a064=(a057*a062);
   a064=(a008+a064);
@@ -1205,7 +1205,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[1]!=0) res[1][29]=a072;
   if (res[1]!=0) res[1][30]=a103;
   if (res[1]!=0) res[1][31]=a085;
-  a085=2.0012121845044872e-02;
+  a085=2.0012121845781636e-02;
   a085=(a085*a017);
   a000=(a000+a085);
   a085=(a003*a000);
@@ -1214,7 +1214,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a001=(a001+a017);
   a017=(a015*a001);
   a085=(a085+a017);
-  a017=6.9647308589730131e-03;
+  a017=6.9647308592602651e-03;
   a046=(a017*a046);
   a031=(a031+a046);
   a046=(a021*a031);
@@ -1242,7 +1242,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a003=(a003*a054);
   a028=(a028+a003);
   a003=(a044*a028);
-  a054=1.1082416173031644e-01;
+  a054=1.1082416173032568e-01;
   a062=(a054*a062);
   a008=(a008+a062);
   a062=(a041*a008);
@@ -1260,7 +1260,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a008=(a041*a008);
   a061=(a061+a008);
   if (res[2]!=0) res[2][7]=a061;
-  a061=2.0012121845046662e-02;
+  a061=2.0012121845784426e-02;
   a033=(a061*a033);
   a004=(a004+a033);
   a033=(a006*a004);
