@@ -5,6 +5,7 @@
 * :func:`load_problem` (``Problem.with_`` to change keys afterwards), :class:`Problem`;
 * :func:`closed_form`, :func:`tune`, :func:`resolve_design` -> a :class:`Controller` with gains;
 * :func:`certify_design`, :func:`simulate` (a :class:`Response` with ``.peak``, ``.plot``, ``.to_dataframe``),
+  :func:`compare` (several Responses overlaid in display units),
   :func:`vehicle_study`, :func:`run` (the whole study into a directory, with :class:`SweepOptions` and :class:`RunSettings`);
 * the errors every job raises on purpose: :class:`MaglevError` and its :class:`ProblemError`, :class:`UsageError`,
   :class:`DesignFailure`.
@@ -25,7 +26,7 @@ from .lazy import lazy_exports as _lazy_exports  # noqa: E402
 #: The module -> the public names it defines. No name may be a subpackage's or module's of maglev_opt: the import
 #: system binds ``maglev_opt.<sub>`` to the submodule on its first import, over the export (tests/test_api.py).
 _MODULES = {
-    ".api": ("SCENARIOS", "Response", "certify_design", "closed_form", "load_problem", "resolve_design",
+    ".api": ("SCENARIOS", "Response", "certify_design", "closed_form", "compare", "load_problem", "resolve_design",
              "run", "simulate", "tune", "vehicle_study"),
     ".errors": ("DesignFailure", "MaglevError", "ProblemError", "UsageError"),
     ".jobs.run": ("RunSettings", "SweepOptions"),

@@ -38,7 +38,7 @@ if TYPE_CHECKING:  # the jobs are imported where they run: loading a problem imp
     from .jobs.vehicle import VehicleStudy
     from .vehicle import Controller
 
-__all__ = ["SCENARIOS", "Response", "certify_design", "closed_form", "load_problem", "resolve_design",
+__all__ = ["SCENARIOS", "Response", "certify_design", "closed_form", "compare", "load_problem", "resolve_design",
            "run", "simulate", "tune", "vehicle_study"]
 
 #: The scenarios of every problem (``[scenarios.*]``; ``combined`` is the three at once).
@@ -428,32 +428,220 @@ class Response:
         frame.attrs["units"] = dict(self.units, t="s")
         return frame
 
-    def plot(self, path: str | os.PathLike | None = None, *, title: str | None = None):
+    def plot(self, path: str | os.PathLike | None = None, *, ax=None, label: str | None = None,
+             signals: str | tuple[str, ...] | None = None, title: str | None = None):
         """Gap error and control-coil ampere-turns against time, in the problem's display units.
+
+        Without ``ax`` (and ``signals``) it draws the report's own figure; with ``ax`` it draws one line per
+        signal into the given axes, so that several responses share a plot (:func:`compare` does that for a list)::
+
+            ax = mo.simulate(p, "analytic", "gust").plot(ax=ax, label="closed form")
+            mo.simulate(p, tuned.design, "gust").plot(ax=ax, label="tuned")
 
         Parameters
         ----------
         path : str or PathLike, optional
             Save the figure there too (the format from the suffix: ``.png``, ``.svg``, ``.pdf``).
+        ax : matplotlib Axes or array of Axes, optional
+            Draw into these (one signal per Axes) instead of a new figure. A single Axes gets ``gap_error`` unless
+            ``signals`` says otherwise; an array of two gets gap error and coil ampere-turns.
+        label : str, optional
+            The legend label of this response's lines (default: the design, ``r.design``).
+        signals : str or tuple of str, optional
+            The signals to draw (:attr:`names`), one per Axes; given without ``ax``, a new figure of one Axes per
+            signal is made (default: ``("gap_error", "coil_ampere_turns")``).
         title : str, optional
-            The figure's title (default: problem, design, channel, scenario and model).
+            The title (default: problem, design, channel, scenario and model; with ``ax``, none unless given).
 
         Returns
         -------
-        matplotlib.figure.Figure
-            The figure (drawn by :func:`maglev_opt.report.figures.design_comparison`, the report's own); the coil
-            limit is drawn where the response comes near it.
-        """
-        from .report.figures import design_comparison
+        matplotlib.figure.Figure or Axes
+            Without ``ax``: the new figure (without ``signals``, drawn by
+            :func:`maglev_opt.report.figures.design_comparison`, the report's own, the coil limit drawn where the
+            response comes near it). With ``ax``: ``ax`` itself, drawn into.
 
-        d = self.problem.display
+        Raises
+        ------
+        ValueError
+            A signal this response does not have, or not as many signals as Axes.
+        """
         kind = "nonlinear magnet" if self.nonlinear else "linear loop"
-        title = title or f"{self.problem.name}: {self.design} design, {self.channel} channel ({kind})"
-        fig = design_comparison({self.design: {self.scenario.name: self}}, d.length, d.ampere_turns,
-                                self.problem.limits.coil_ampere_turns, title)
+        default_title = f"{self.problem.name}: {self.design} design, {self.channel} channel ({kind})"
+        if ax is None and signals is None:
+            from .report.figures import design_comparison
+
+            d = self.problem.display
+            fig = design_comparison({label or self.design: {self.scenario.name: self}}, d.length, d.ampere_turns,
+                                    self.problem.limits.coil_ampere_turns, title or default_title)
+            result = fig
+        elif ax is None:
+            names = _signal_names(signals, None)
+            fig, axes = _new_axes(len(names))
+            _draw(axes, [(label or self.design, self)], names, self.problem.display)
+            fig.suptitle(title or f"{default_title}, {self.scenario.name}")
+            fig.tight_layout()
+            result = fig
+        else:
+            axes = np.ravel(np.asarray(ax, dtype=object))
+            _draw(axes, [(label or self.design, self)], _signal_names(signals, len(axes)), self.problem.display)
+            if title is not None:
+                axes[0].set_title(title)
+            fig, result = axes[0].figure, ax
         if path is not None:
             fig.savefig(os.fspath(path), dpi=120, bbox_inches="tight")
-        return fig
+        return result
+
+
+#: How each signal is named on an axis.
+SIGNAL_LABELS = {"Fd": "disturbance force", "g": "guideway position", "gap": "air gap", "gap_error": "gap error",
+                 "coil_ampere_turns": "coil", "sc_ampere_turns": "superconducting coil", "acceleration": "acceleration",
+                 "sc_ramp_rate": "superconductor ramp rate"}
+#: What :func:`compare` and :meth:`Response.plot` draw unless told.
+DEFAULT_SIGNALS = ("gap_error", "coil_ampere_turns")
+
+
+def _signal_names(signals, count: int | None) -> tuple[str, ...]:
+    """The signals to draw into ``count`` Axes (None: as many Axes as signals)."""
+    if signals is None:
+        if count is not None and count > len(DEFAULT_SIGNALS):
+            raise ValueError(f"{count} Axes and no signals: pass signals= with one signal name per Axes")
+        return DEFAULT_SIGNALS[:count] if count is not None else DEFAULT_SIGNALS
+    names = (signals,) if isinstance(signals, str) else tuple(signals)
+    if not names:
+        raise ValueError("signals is empty: name at least one signal, e.g. signals=('gap_error',)")
+    if count is not None and len(names) != count:
+        raise ValueError(f"{len(names)} signal(s) ({', '.join(names)}) for {count} Axes: give one signal per Axes")
+    return names
+
+
+def _new_axes(count: int):
+    """(figure, ``count`` Axes stacked on one time axis): made by the report, the one layer that imports matplotlib."""
+    from .report.figures import response_axes
+
+    return response_axes(count)
+
+
+def _draw(axes, labelled: list, names: tuple[str, ...], display) -> None:
+    """One line per (label, Response) on each Axes (one signal per Axes), in ``display``'s units; labels and legend.
+
+    Only methods of the Axes given: the library imports no matplotlib (figures are the report's, tests/test_imports.py).
+    """
+    from .results import display_scale
+
+    for _, r in labelled:
+        missing = [n for n in names if n not in r.signals]
+        if missing:
+            raise ValueError(f"{', '.join(map(repr, missing))} is not a signal of the response {r!r}; it has "
+                             f"{', '.join(r.signals)}")
+    for axis, name in zip(axes, names):
+        factor, unit = display_scale(SIGNAL_UNITS[name], display)
+        for label, r in labelled:
+            axis.plot(r.t, factor * np.asarray(r.signals[name], dtype=float), label=label)
+        axis.set_ylabel(f"{SIGNAL_LABELS.get(name, name)} [{unit}]")
+        axis.set_xlabel("time [s]")
+        axis.grid(True, alpha=0.3)
+        axis.legend(loc="best", fontsize=8)
+
+
+def compare(responses: Mapping[str, Response] | list[Response], *, signals: str | tuple[str, ...] = DEFAULT_SIGNALS,
+            title: str | None = None, path: str | os.PathLike | None = None):
+    """Several responses overlaid on shared axes, one Axes per signal, in display units: two designs side by side.
+
+    ::
+
+        mo.compare({"closed form": mo.simulate(p, "analytic", "gust"),
+                    "tuned": mo.simulate(p, tuned.design, "gust")}, path="gust.png")
+
+    Parameters
+    ----------
+    responses : mapping of str to Response, or list of Response
+        What :func:`simulate` returned; a mapping's keys are the legend labels. A list is labelled by what tells
+        its responses apart (design, channel, scenario, problem, linear or nonlinear).
+    signals : str or tuple of str, optional
+        The signals to draw, one Axes each, sharing the time axis (default gap error and coil ampere-turns).
+    title : str, optional
+        The figure's title (default: what the responses have in common).
+    path : str or PathLike, optional
+        Save the figure there too (the format from the suffix: ``.png``, ``.svg``, ``.pdf``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        In the display units of the first response's problem (``[display]``: the worksheet's in and kA_turn); the
+        coil limit (when the responses share one) is drawn where a response comes near it.
+
+    Raises
+    ------
+    ValueError
+        No responses, or a signal one of them does not have.
+    TypeError
+        Something other than a Response among them.
+    """
+    labelled = _labelled(responses)
+    names = _signal_names(signals, None)
+    first = labelled[0][1]
+    fig, axes = _new_axes(len(names))
+    _draw(axes, labelled, names, first.problem.display)
+    coil_limits = {r.problem.limits.coil_ampere_turns for _, r in labelled}
+    if "coil_ampere_turns" in names and len(coil_limits) == 1:
+        from .results import display_scale
+
+        limit = coil_limits.pop()
+        peak = max(float(np.max(np.abs(r.signals["coil_ampere_turns"]))) for _, r in labelled)
+        if peak > 0.5 * limit:  # far away it would flatten the curves, as in the report
+            factor, _ = display_scale(SIGNAL_UNITS["coil_ampere_turns"], first.problem.display)
+            axis = axes[names.index("coil_ampere_turns")]
+            for sign in (1, -1):
+                axis.axhline(sign * factor * limit, color="tab:red", ls="--", lw=0.8, label="coil limit" if sign > 0 else None)
+            axis.legend(loc="best", fontsize=8)
+    fig.suptitle(title or _common_title(r for _, r in labelled))
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(os.fspath(path), dpi=120, bbox_inches="tight")
+    return fig
+
+
+def _describe(r: Response) -> dict[str, str]:
+    return {"problem": r.problem.name, "design": r.design, "channel": f"{r.channel} channel", "scenario": r.scenario.name,
+            "model": "nonlinear magnet" if r.nonlinear else "linear loop"}
+
+
+def _labelled(responses) -> list[tuple[str, Response]]:
+    """(label, Response) pairs: a mapping's own keys, else what tells the responses of a list apart."""
+    if isinstance(responses, Response):
+        responses = [responses]
+    pairs = [(str(k), v) for k, v in responses.items()] if isinstance(responses, Mapping) else [(None, v) for v in responses]
+    if not pairs:
+        raise ValueError("no responses to compare: pass a list of mo.simulate(...) results or a dict label -> response")
+    for _, r in pairs:
+        if not isinstance(r, Response):
+            raise TypeError(f"compare takes Responses (what mo.simulate returns), not {type(r).__name__}")
+    if pairs[0][0] is not None:
+        return pairs
+    described = [_describe(r) for _, r in pairs]
+    differ = [k for k in described[0] if len({d[k] for d in described}) > 1]
+    labels = [", ".join(d[k] for k in differ) or d["design"] for d in described]
+    seen: dict[str, int] = {}
+    for label in labels:
+        seen[label] = seen.get(label, 0) + 1
+    count: dict[str, int] = {}
+    out = []
+    for label, (_, r) in zip(labels, pairs):
+        if seen[label] > 1:  # the same design twice (on p and p.with_(...)): told apart by their order
+            count[label] = count.get(label, 0) + 1
+            label = f"{label} #{count[label]}"
+        out.append((label, r))
+    return out
+
+
+def _common_title(responses) -> str:
+    """What every response shares: "worksheet: heave channel, gust, linear loop"."""
+    described = [_describe(r) for r in responses]
+    common = {k: v for k, v in described[0].items() if all(d[k] == v for d in described)}
+    rest = ", ".join(v for k, v in common.items() if k != "problem")
+    if "problem" in common:
+        return f"{common['problem']}: {rest}" if rest else common["problem"]
+    return rest or "responses"
 
 
 def simulate(problem: Problem, design: Controller | str | os.PathLike, scenario: str, *, nonlinear: bool = False,

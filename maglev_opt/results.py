@@ -12,11 +12,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-__all__ = ["RATE", "Limit", "LimitKey", "channel_row", "finite", "row_key", "si", "units_of"]
+__all__ = ["RATE", "Limit", "LimitKey", "LimitList", "channel_row", "display_scale", "finite", "limits_dataframe", "model_name",
+           "row_key", "si", "units_of"]
 
 #: The SI unit of a real part of an eigenvalue (spectral abscissa, decay rate: x ~ exp(-alpha t)), everywhere.
 #: Frequencies (imaginary parts, crossovers, bandwidths) are rad/s.
@@ -46,6 +48,16 @@ def finite(obj):
     if isinstance(obj, (list, tuple)):
         return [finite(v) for v in obj]
     return obj
+
+
+def first_of_extreme(values, largest: bool = True, rel: float = 1e-9) -> int:
+    """The first index whose value is within ``rel`` (relative) of the largest (or smallest) of ``values``: mirror-image
+    modules tie to rounding (1e-16 to 1e-12), and a limit names the first of them on every run, not whichever rounding
+    favours. A limit's value is still the extreme itself (the value at this index is within ``rel`` of it)."""
+    v = np.asarray(values, dtype=float)
+    best = float(v.max() if largest else v.min())
+    near = v >= best - rel * abs(best) if largest else v <= best + rel * abs(best)
+    return int(np.flatnonzero(near)[0])
 
 
 SENSES = ("upper", "lower")
@@ -136,6 +148,8 @@ class Limit:
     delay_model: str | None = None  # which model of the loop delay the value was computed with (None: no delay)
     value_tolerance: float = si("1", 0.0)  # the value is known to this relative tolerance; satisfied leaves it to spare
     key: LimitKey | None = None  # what the limit is (``name`` is its label)
+    # Where the value sits on a plateau (flat to 0.1 % from well before ``time``): the first time it is reached.
+    plateau_from: float | None = si("s", None)
 
     @classmethod
     def check(cls, key: LimitKey, value: float, bound: float, sense: str, unit: str, *, tolerance: float = 0.0,
@@ -202,3 +216,160 @@ def channel_row(row: dict, channel: str) -> dict:
     """A limit's ``to_dict`` row as one channel's (its key and so its name carry the channel)."""
     key = row_key(row).replace(channel=channel)
     return dict(row, key=key.to_dict(), name=key.label)
+
+
+# --------------------------------------------------------------------------- limits as a table (notebooks)
+
+#: The columns of :func:`limits_dataframe`, in order: the LimitKey's fields, then the limit's figures.
+LIMIT_COLUMNS = ("name", "kind", "scenario", "channel", "model", "module", "variable", "car", "value", "bound", "sense",
+                 "margin", "unit", "active", "satisfied", "time")
+
+
+#: ``[display]``'s defaults, as :class:`maglev_opt.problem.DisplayUnits` declares them (this module is below
+#: problem.py in the layers and cannot import it; tests/test_library_conventions.py keeps the two equal).
+DEFAULT_DISPLAY = SimpleNamespace(length="mm", force="N", ampere_turns="kA_turn", mass="kg", gain_length="m")
+
+
+def _display_units(display):
+    """The display units of ``display``: a Problem, its DisplayUnits, or None (``[display]``'s defaults)."""
+    if display is None:
+        return DEFAULT_DISPLAY
+    return getattr(display, "display", display)
+
+
+def display_scale(unit: str, display=None) -> tuple[float, str]:
+    """(factor, display unit) that turn a value in SI ``unit`` into the problem's display units.
+
+    The text reports' choice (:data:`maglev_opt.display.DISPLAY_KIND`): lengths, forces, masses and ampere-turns
+    in ``[display]``'s units, an angle in degrees, a time in ms; a unit without a display unit (``1``, ``1/s``,
+    ``rad/s``, ``m/s^2``) is kept, with factor 1. Every conversion is linear: display value = factor * SI value.
+
+    Parameters
+    ----------
+    unit : str
+        The SI unit (a Limit's ``unit``, a Response's ``units[name]``).
+    display : Problem or DisplayUnits, optional
+        Whose display units (default: the defaults of ``[display]``).
+    """
+    from . import units as U
+    from .display import display_kind
+
+    d = _display_units(display)
+    kind, _ = display_kind(unit)
+    if kind == "length":
+        return U.from_si(1.0, U.LENGTH, d.length), d.length
+    if kind == "force":
+        return U.from_si(1.0, U.FORCE, d.force), d.force
+    if kind == "mass":
+        return U.from_si(1.0, U.MASS, d.mass), d.mass
+    if kind in ("ampere_turns", "ampere_turns/s"):
+        return U.from_si(1.0, U.AMPERE_TURNS, d.ampere_turns), d.ampere_turns + ("/s" if kind == "ampere_turns/s" else "")
+    if kind == "stiffness":
+        shown = f"{d.force}/{d.gain_length}"
+        return U.from_si(1.0, U.STIFFNESS, shown), shown
+    if kind == "current_gain":
+        shown = f"{d.force}/{d.ampere_turns}"
+        return U.from_si(1.0, U.CURRENT_GAIN, shown), shown
+    if kind == "kf":
+        return (U.from_si(1.0, U.AMPERE_TURNS, d.ampere_turns) / U.from_si(1.0, U.LENGTH, d.gain_length),
+                f"{d.ampere_turns}/{d.gain_length}")
+    if kind == "deg":
+        return math.degrees(1.0), "deg"
+    if kind == "ms":
+        return 1e3, "ms"
+    return 1.0, unit
+
+
+def model_name(model: dict) -> str:
+    """A plant model of a model set (an entry of ``result.models``) as people read it: its ``name`` if it has one,
+    else its vehicle mode (none for the module loop) and its factors on the nominal plant, e.g.
+    ``"pitch: mass x0.55, Kz x1.1, KIc x0.9"``."""
+    if model.get("name"):
+        return str(model["name"])
+    factors = ", ".join(f"{label} x{model[k]:.4g}" for k, label in
+                        (("mass_factor", "mass"), ("stiffness_factor", "Kz"), ("current_gain_factor", "KIc")) if k in model)
+    mode = model.get("mode")
+    if mode and mode != "module loop":
+        return f"{mode}: {factors}" if factors else str(mode)
+    return factors or "model"
+
+
+def limits_dataframe(limits, *, units: str = "display", display=None, models=None):
+    """Limits as a pandas DataFrame, one row per limit: the LimitKey's fields and the limit's figures.
+
+    Parameters
+    ----------
+    limits : iterable of Limit
+        E.g. ``mo.tune(p).constraints`` or a LimitTable.
+    units : {"display", "si"}
+        ``"display"`` (default): value and bound in the problem's display units (:func:`display_scale`: the phase
+        margin in deg, a delay margin in ms, gap errors in ``display.length``, ...) and ``model`` the plant
+        model's name (:func:`model_name`, when ``models`` is given). ``"si"``: every figure as the Limit holds it
+        (SI, the phase margin in rad) and ``model`` its index into ``models``.
+    display : Problem or DisplayUnits, optional
+        Whose display units (default: the defaults of ``[display]``).
+    models : sequence of dict, optional
+        The model set the limits' ``model`` indices point into (``result.models``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``name`` (the label), ``kind``, ``scenario``, ``channel``, ``model`` (where the value was found:
+        the worst model), ``module``, ``variable``, ``car``, ``value``, ``bound``, ``sense``, ``margin`` (how far
+        inside its bound, relative to the bound: negative when violated; the same in both unit systems),
+        ``unit``, ``active``, ``satisfied``, ``time`` (s, of a peak). ``frame.attrs["units"]`` is ``units``.
+
+    Raises
+    ------
+    ImportError
+        When pandas is not installed (maglev-opt does not depend on it).
+    ValueError
+        For ``units`` other than "display" or "si".
+    """
+    if units not in ("display", "si"):
+        raise ValueError(f"units must be 'display' or 'si', not {units!r}")
+    try:
+        import pandas as pd
+    except ImportError:
+        raise ImportError("to_dataframe needs pandas, which maglev-opt does not depend on; fix: pip install "
+                          "maglev-opt[notebook] (or pip install pandas)") from None
+    models = list(models) if models is not None else None
+    rows = []
+    for c in limits:
+        key = c.key if c.key is not None else LimitKey("stability")  # every Limit made by Limit.check has its key
+        index = key.model if key.model is not None else c.model
+        value, bound, unit = c.value, c.bound, c.unit
+        model: Any = index
+        if units == "display":
+            factor, unit = display_scale(c.unit, display)
+            value, bound = value * factor, bound * factor
+            if models is not None and 0 <= index < len(models):
+                model = model_name(models[index])
+        rows.append({"name": c.name, "kind": key.kind, "scenario": key.scenario, "channel": key.channel, "model": model,
+                     "module": key.module, "variable": key.variable, "car": key.car, "value": value, "bound": bound,
+                     "sense": c.sense, "margin": c.margin_to_bound, "unit": unit, "active": c.active,
+                     "satisfied": c.satisfied, "time": c.time})
+    frame = pd.DataFrame(rows, columns=list(LIMIT_COLUMNS))
+    frame.attrs["units"] = units
+    return frame
+
+
+class LimitList(list):
+    """A list of :class:`Limit` (exactly a list to every caller) that also knows the display units and the model set
+    its limits were read at, for :meth:`to_dataframe`: what ``ControllerTuneResult.constraints`` returns."""
+
+    def __init__(self, limits=(), *, display=None, models=None):
+        super().__init__(limits)
+        self.display = display
+        self.models = None if models is None else list(models)
+
+    def to_dataframe(self, units: str = "display"):
+        """The limits as a pandas DataFrame (:func:`limits_dataframe`).
+
+        Parameters
+        ----------
+        units : {"display", "si"}
+            ``"display"`` (default): the problem's display units (phase margin in deg, ...), models by name;
+            ``"si"``: the Limit's own SI figures, models by index.
+        """
+        return limits_dataframe(self, units=units, display=self.display, models=self.models)

@@ -145,6 +145,13 @@ class LimitTable:
         return {"limits": [c.to_dict() for c in self.limits], "models": list(self.models), "robustness": self.robustness,
                 "objective": self.objective}
 
+    def to_dataframe(self, units: str = "display", *, display=None):
+        """The limits as a pandas DataFrame (:func:`~maglev_opt.results.limits_dataframe`): display units (``display``: a
+        Problem or its DisplayUnits; default ``[display]``'s defaults), models by name; ``units="si"``: SI, models by index."""
+        from ..results import limits_dataframe
+
+        return limits_dataframe(self.limits, units=units, display=display, models=self.models)
+
 
 def normalized_violation(limit: Limit) -> float:
     """How far past its bound a limit is, relative (value / bound - 1 for an upper bound, bound / value - 1 for a

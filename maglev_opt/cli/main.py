@@ -23,6 +23,12 @@ from ..errors import EXIT_INTERNAL, DesignFailure, MaglevError, OutputError, Usa
 #: Sub-commands in the order ``--help`` lists them; each module has add_parser(sub, add_problem_arguments).
 COMMAND_ORDER = ("run", "analytic", "tune", "certify", "vehicle", "sweep", "keys")
 
+#: What ``--resume`` does, in ``run --help``, ``sweep --help`` and the README alike (jobs/run.py, sweep/_run.py).
+RESUME_HELP = ("continue a stopped command in its result folder (--out, default results/<name>): run keeps the stages it "
+               "finished (.run-state.pickle) and its sweep stage the points already stored; sweep computes only the points "
+               "not yet in sweep.sqlite; with nothing to continue it starts afresh; refused (exit 2) if the problem (file "
+               "plus overrides) changed")
+
 
 def _command_modules() -> list:
     """Every module of this package with ``add_parser``: a job adds its command by adding its file."""
@@ -157,16 +163,87 @@ def emit(args, problem, result: dict, text, write_figures=None) -> None:
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line with the fix (not the usage block), exit 2."""
+    """argparse whose usage errors are one line with the fix (not the usage block), exit 2.
+
+    Every sub-command's parser is one too (``add_subparsers(parser_class=OneLineParser)``), with its own prog, so a
+    missing argument or an unknown flag of ``tune`` points at ``maglev-opt tune --help``. argparse collects a
+    sub-command's unknown arguments and reports them from the top-level parser: :meth:`parse_args` hands them back
+    to the sub-command's parser when they were given after the sub-command.
+    """
+
+    commands: argparse._SubParsersAction | None = None  # set by build_parser on the top-level parser
+    given: tuple[str, ...] = ()  # the arguments this parser was last given
 
     def error(self, message: str):
+        unknown = self.unknown_flags()
+        if unknown and message.startswith("the following arguments are required"):
+            # `tune --bogus`: the mistyped flag is the news, not the PROBLEM it left out.
+            message = f"unrecognized arguments: {' '.join(unknown)}"
         print(f"{self.prog}: error: {message}; fix: see {self.prog} --help", file=sys.stderr)
         raise SystemExit(UsageError.exit_code)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self.given = tuple(sys.argv[1:] if args is None else (str(a) for a in args))
+        return super().parse_known_args(args, namespace)
+
+    def unknown_flags(self) -> list[str]:
+        """The arguments given that look like flags and are none of this parser's (nor an abbreviation of one)."""
+        unknown = []
+        for arg in self.given:
+            if arg == "--":
+                break
+            if not arg.startswith("-") or arg == "-" or self._negative_number_matcher.match(arg):
+                continue
+            flag = arg.split("=", 1)[0]
+            if flag in self._option_string_actions:
+                continue
+            if flag.startswith("--") and len([o for o in self._option_string_actions if o.startswith(flag)]) == 1:
+                continue  # argparse takes a unique abbreviation
+            unknown.append(arg)
+        return unknown
+
+    def parse_args(self, args=None, namespace=None):
+        argv = sys.argv[1:] if args is None else [str(a) for a in args]
+        parsed, extras = self.parse_known_args(argv, namespace)
+        if extras:
+            self._owner(argv, parsed, extras).error(f"unrecognized arguments: {' '.join(extras)}")
+        return parsed
+
+    def _owner(self, argv: list[str], parsed, extras: list[str]) -> argparse.ArgumentParser:
+        """The parser the unknown ``extras`` were given to: the sub-command's when they came after its name."""
+        name = getattr(parsed, self.commands.dest, None) if self.commands is not None else None
+        if name not in getattr(self.commands, "choices", {}) or name not in argv:
+            return self
+        after = argv.index(name)
+        return self.commands.choices[name] if all(argv.index(x) > after for x in extras if x in argv) else self
+
+
+def package_version() -> str:
+    """The installed distribution's version (importlib.metadata), as ``--version`` prints it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("maglev-opt")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed; fix: pip install -e .)"
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: "maglev-opt <version>" on stdout, exit 0; the metadata is read only when asked (start-up cost)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"maglev-opt {package_version()}")
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="maglev-opt", description="Levitation-control design for an EMS maglev train.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    parser.add_argument("--version", action=_VersionAction, help="print maglev-opt's version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=OneLineParser)
+    parser.commands = sub
     for module in _command_modules():
         module.add_parser(sub, add_problem_arguments)
     return parser

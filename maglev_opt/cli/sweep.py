@@ -6,6 +6,7 @@ import json
 import sys
 
 from ..errors import OutputError
+from .main import RESUME_HELP
 
 
 def add_sweep_arguments(p, prefix: str = "") -> None:
@@ -13,7 +14,8 @@ def add_sweep_arguments(p, prefix: str = "") -> None:
     p.add_argument("--workers", type=int, default=1, metavar="N", help=prefix + "worker processes (local) or LocalCluster workers (dask); default 1")
     p.add_argument("--executor", choices=("local", "dask"), default="local", help=prefix + "local process pool or a Dask distributed cluster")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help=prefix + "Dask scheduler, e.g. tcp://HOST:PORT (default: a LocalCluster)")
-    p.add_argument("--resume", action="store_true", help=prefix + "skip points already in the result file (refused if the problem changed)")
+    # Not prefixed: a run's --resume continues its stages too, not only its sweep stage (RESUME_HELP says both).
+    p.add_argument("--resume", action="store_true", help=RESUME_HELP)
 
 
 def add_parser(sub, add_problem_arguments) -> None:
