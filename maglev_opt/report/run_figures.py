@@ -39,10 +39,14 @@ def analytic_figures(study, out_dir: Path) -> list[str]:
     # Controller zeros: the double zero -wz of (1 + s/wz)^2 and the integral zero -Ki.
     zeros = [-study.design.omega_z, -study.design.omega_z, -g.Ki]
     title = f"{study.problem.name} ({study.problem.mode} mode)"
+    # The dominant poles: the closed form places them at the spec's bandwidth; a decade beyond it lie the coil's,
+    # the sensor's and the delay's (listed in the figure, not drawn).
     names = figures.save(figures.pole_zero_map(ol, study.evaluation.system.poles, np.array(zeros, dtype=complex),
-                                               f"Pole-zero map: {title}"), out_dir, "pole_zero_map")
-    names += figures.save(figures.scenario_responses(study.evaluation.responses, study.problem.display.length,
-                                                     f"Closed-form design: {title}"), out_dir, "responses")
+                                               f"Pole-zero map: {title}", scale=study.design.bandwidth,
+                                               scale_name="the spec's bandwidth"), out_dir, "pole_zero_map")
+    d = study.problem.display
+    names += figures.save(figures.scenario_responses(study.evaluation.responses, d.length, f"Closed-form design: {title}",
+                                                     force_unit=d.force), out_dir, "responses")
     return names
 
 
@@ -51,9 +55,10 @@ def _analytic(result: RunResult, out: Path) -> list[FigureRecord]:
     title = f"{p.name} ({p.mode} mode)"
     return records(analytic_figures(result.analytic, out), "analytic", {
         "pole_zero_map": f"Pole-zero map (worksheet Fig. 3): open-loop poles, controller zeros and closed-loop poles of the "
-                         f"closed-form design, {title}",
-        "responses": "Worksheet Figures 6A/6B: the gust and the descending guideway (inputs) and the gap error of the "
-                     "closed-form design (exact matrix exponentials)"})
+                         f"closed-form design within ten times the spec's bandwidth, {title}; the far poles (coil, sensor, delay) "
+                         "are listed under the axes",
+        "responses": "Worksheet Figures 6A/6B: the gust and the descending guideway (inputs, from rest before t = 0) and the gap "
+                     "error of the closed-form design (exact matrix exponentials), in the problem's display units"})
 
 
 def _tune(result: RunResult, out: Path) -> list[FigureRecord]:
@@ -91,7 +96,8 @@ def _robustness(result: RunResult, out: Path) -> list[FigureRecord]:
     names = figures.save(figures.bode(curves, f"Bode: {where}"), out, "bode")
     names += figures.save(figures.nyquist(curves, f"Nyquist: {name}, nominal plant"), out, "nyquist")
     return records(names, "robustness", {
-        "bode": "Bode plot of the loop gain L and the sensitivity S = 1/(1+L); dotted: gain crossover (phase margin), dashed: Ms = max |S|",
+        "bode": "Bode plot of the loop gain L and the sensitivity S = 1/(1+L); dotted: gain crossover (phase margin, the bar from "
+                "-180 deg), dashed: Ms = max |S|; the unwrapped phase is drawn from a decade below to three times above the crossover",
         "nyquist": "Nyquist plot near -1: the curve stays outside the circle |1 + L| = 1/Ms; the tick on the negative real axis is "
                    "-1/(upper gain margin)"})
 

@@ -7,10 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import units as U
 from ..results import RATE
 from .field_units import OBJECTIVE_UNITS
-from .figures import plt, save
+from .figures import display_unit, plt, save, sig3
 
 #: (column, title, SI unit) of each heatmap.
 HEATMAPS = (
@@ -25,14 +24,38 @@ HEATMAPS = (
 )
 
 
-def _display(problem, key: str):
-    """(unit, converter) for an axis in the problem's display units where one applies, else SI."""
-    d = problem.display
-    dims = {"mass": (U.MASS, d.mass), "nominal_gap": (U.LENGTH, d.length), "nominal_ampere_turns": (U.AMPERE_TURNS, d.ampere_turns)}
-    if key in dims:
-        dim, unit = dims[key]
-        return unit, lambda v: np.array([U.from_si(float(x), dim, unit) for x in v])
-    return None, lambda v: np.asarray(v)
+#: Cell values are written into the cells of a grid of at most this many (the default sweep's 5 x 5 and up to 20 x 20);
+#: a finer grid's cells are too small to carry a number, and the colour bar alone reads it.
+ANNOTATE_MAX_CELLS = 400
+
+
+def _display(problem, si_unit: str):
+    """(display unit, factor) of a value in ``si_unit``: the problem's display units where one applies, else SI."""
+    return display_unit(si_unit, problem.display)
+
+
+def _cell_text(v: float) -> str:
+    return sig3(v)
+
+
+def annotate_cells(ax, x, y, Z, mesh=None, text=_cell_text) -> int:
+    """Write each finite cell's value (``text`` of it) into its cell, dark on light colours and light on dark ones;
+    nothing on a grid of more than ANNOTATE_MAX_CELLS cells. Returns the number of cells written."""
+    Z = np.asarray(Z, dtype=float)
+    if Z.size > ANNOTATE_MAX_CELLS:
+        return 0
+    size = float(np.clip(70.0 / max(Z.shape), 4.0, 8.0))
+    written = 0
+    for (j, i), v in np.ndenumerate(Z):
+        if not np.isfinite(v):
+            continue
+        color = "black"
+        if mesh is not None:
+            r, g, b, _ = mesh.cmap(mesh.norm(v))
+            color = "white" if 0.299 * r + 0.587 * g + 0.114 * b < 0.5 else "black"
+        ax.text(x[i], y[j], text(v), ha="center", va="center", fontsize=size, color=color)
+        written += 1
+    return written
 
 
 _NOT_TUNED = ("off", "tuner_unavailable")
@@ -78,13 +101,17 @@ def closed_form_violations(con, grid) -> np.ndarray:
 
 
 def _axes(problem, grid, ax):
-    """Plot coordinates of the first two axes in display units, with the axis labels set."""
-    ax0, ax1 = grid.axes[0], grid.axes[1]
-    u0, f0 = _display(problem, ax0.key)
-    u1, f1 = _display(problem, ax1.key)
-    ax.set_xlabel(f"{ax0.key} [{u0 or ax0.unit}]")
-    ax.set_ylabel(f"{ax1.key} [{u1 or ax1.unit}]")
-    return f0(ax0.values), f1(ax1.values)
+    """Plot coordinates of the first two axes in display units, with the axis labels set; the grid's own values as
+    ticks where there are few enough to label."""
+    coords = []
+    for axis, (set_label, set_ticks) in zip(grid.axes[:2], ((ax.set_xlabel, ax.set_xticks), (ax.set_ylabel, ax.set_yticks))):
+        unit, factor = _display(problem, axis.unit)
+        values = factor * np.asarray(axis.values, dtype=float)
+        set_label(f"{axis.key} [{unit}]")
+        if len(values) <= 12:
+            set_ticks(values, [f"{v:.4g}" for v in values])
+        coords.append(values)
+    return coords[0], coords[1]
 
 
 def _categorical(problem, grid, labels: np.ndarray, title: str, out: Path, stem: str) -> list[str]:
@@ -96,10 +123,13 @@ def _categorical(problem, grid, labels: np.ndarray, title: str, out: Path, stem:
     fig, ax = plt.subplots(figsize=(7.2, 4.8 + 0.22 * len(names)))
     x, y = _axes(problem, grid, ax)
     cmap = plt.get_cmap("tab20", max(len(names), 2))
-    ax.pcolormesh(x, y, np.ma.masked_invalid(codes), shading="nearest", cmap=cmap, vmin=-0.5, vmax=max(len(names), 2) - 0.5,
-                  rasterized=True)
+    mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(codes), shading="nearest", cmap=cmap, vmin=-0.5,
+                         vmax=max(len(names), 2) - 0.5, rasterized=True)
+    # Each cell carries the number of its label in the legend.
+    annotate_cells(ax, x, y, codes, mesh, text=lambda v: f"{int(v) + 1}")
+    ax.tick_params(axis="x", labelrotation=45)  # the legend below takes the width: the axis is narrow
     for k, name in enumerate(names):
-        ax.fill([], [], color=cmap(k), label=name)
+        ax.fill([], [], color=cmap(k), label=f"{k + 1}: {name}")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=7, ncol=1, frameon=False)
     ax.set_title(f"{problem.name}: {title}", fontsize=9)
     fig.tight_layout()
@@ -112,12 +142,14 @@ def _objective_map(problem, grid, con, out: Path) -> list[str]:
     if all(s is None or s in _NOT_TUNED for s in status.ravel()):
         return []
     objective = problem.section("tune").objective
-    Z = np.where(status == "optimal", _numbers(_read(con, grid, "tuned_objective")), np.nan).astype(float)
+    unit, factor = _display(problem, OBJECTIVE_UNITS.get(objective, "-"))
+    Z = factor * np.where(status == "optimal", _numbers(_read(con, grid, "tuned_objective")), np.nan).astype(float)
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     x, y = _axes(problem, grid, ax)
     if np.isfinite(Z).any():
         mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="viridis", rasterized=True)
-        fig.colorbar(mesh, ax=ax, label=f"{objective} [{OBJECTIVE_UNITS.get(objective, '-')}]")
+        fig.colorbar(mesh, ax=ax, label=f"{objective} [{unit}]")
+        annotate_cells(ax, x, y, Z, mesh)
     X, Y = np.meshgrid(x, y)
     for mask, marker, color, label in ((status == NO_DESIGN, "x", "red", "no feasible design found (see the least-violation map)"),
                                        (np.vectorize(lambda s: s not in (None, "optimal", NO_DESIGN, *_NOT_TUNED))(status),
@@ -141,6 +173,7 @@ def _least_violation_map(problem, grid, con, out: Path) -> list[str]:
     x, y = _axes(problem, grid, ax)
     mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="magma_r", rasterized=True)
     fig.colorbar(mesh, ax=ax, label="least largest normalized violation [1]")
+    annotate_cells(ax, x, y, Z, mesh)
     feasible = (status == "optimal").astype(float)
     if 0 < feasible.sum() < feasible.size and min(len(x), len(y)) > 1:
         ax.contour(x, y, feasible, levels=[0.5], colors="cyan", linewidths=1.5)
@@ -150,21 +183,29 @@ def _least_violation_map(problem, grid, con, out: Path) -> list[str]:
     return save(fig, out, "heatmap_tuned_least_violation")
 
 
-def _value_map(problem, grid, con, out: Path, column: str, title: str, unit: str) -> list[str]:
-    Z = _numbers(_read(con, grid, column))
+def value_map(problem, grid, Z_si: np.ndarray, column: str, title: str, unit: str):
+    """The heatmap of one column (``Z_si``: its SI values over (axis 1, axis 0), NaN where missing), everything in the
+    problem's display units: the axes, the colour bar and the value written in each cell."""
+    shown, factor = _display(problem, unit)
+    Z = factor * np.asarray(Z_si, dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     x, y = _axes(problem, grid, ax)
     mesh = ax.pcolormesh(x, y, np.ma.masked_invalid(Z), shading="nearest", cmap="viridis",
                          rasterized=True)  # a 50 x 50 mesh as SVG vectors was 0.5 MB a figure
-    fig.colorbar(mesh, ax=ax, label=f"{column} [{unit}]")
+    fig.colorbar(mesh, ax=ax, label=f"{column} [{shown}]")
+    annotate_cells(ax, x, y, Z, mesh)
     if column == "cf_combined_peak_coil_current" and np.isfinite(Z).any():
-        limit = problem.limits.coil_ampere_turns
+        limit = factor * problem.limits.coil_ampere_turns
         if np.nanmin(Z) < limit < np.nanmax(Z):
             ax.contour(x, y, Z, levels=[limit], colors="red", linewidths=1.5)
             ax.plot([], [], color="red", label="coil limit")
             ax.legend(loc="best", fontsize=8)
     ax.set_title(f"{problem.name}: {title}", fontsize=9)
-    return save(fig, out, f"heatmap_{column}")
+    return fig
+
+
+def _value_map(problem, grid, con, out: Path, column: str, title: str, unit: str) -> list[str]:
+    return save(value_map(problem, grid, _numbers(_read(con, grid, column)), column, title, unit), out, f"heatmap_{column}")
 
 
 def _figure_jobs() -> list:
