@@ -84,3 +84,32 @@ def limit_value(value: float | None, unit: str, show: Display) -> str:
     if kind == "ms":
         return f"{1e3 * value:.{digits}g} ms"
     return f"{value:.{digits}g}" + ("" if kind == "1" else f" {kind}")
+
+
+def limit_pair(value: float, bound: float, unit: str, show: Display) -> tuple[str, str]:
+    """A limit's value and bound in the problem's display units, each with its unit, at the fewest significant digits
+    (at least 4) that tell them apart: a violation by 0.003 % must not read "0.00127 in (bound 0.00127 in)"."""
+    import math
+
+    if not (math.isfinite(value) and math.isfinite(bound)):
+        return limit_value(value, unit, show), limit_value(bound, unit, show)
+    kind, _ = display_kind(unit)
+    u = show.units
+    exact = {"length": (LENGTH, u.length), "force": (FORCE, u.force), "ampere_turns": (AMPERE_TURNS, u.ampere_turns),
+             "ampere_turns/s": (AMPERE_TURNS, u.ampere_turns), "mass": (MASS, u.mass)}
+    if kind in exact:
+        dim, name = exact[kind]
+        scale, label = from_si(1.0, dim, name), name + ("/s" if kind == "ampere_turns/s" else "")
+    elif kind in ("deg", "ms"):
+        scale, label = (180.0 / math.pi, "deg") if kind == "deg" else (1e3, "ms")
+    elif kind in ("stiffness", "current_gain", "kf"):  # composite display units: the formatter's own digits
+        return limit_value(value, unit, show), limit_value(bound, unit, show)
+    else:
+        scale, label = 1.0, "" if kind == "1" else kind
+    suffix = f" {label}" if label else ""
+    a = b = ""
+    for digits in range(4, 18):  # 17 significant digits tell any two doubles apart
+        a, b = f"{value * scale:.{digits}g}", f"{bound * scale:.{digits}g}"
+        if a != b or value == bound:
+            break
+    return a + suffix, b + suffix

@@ -12,6 +12,7 @@ import dataclasses
 import difflib
 import hashlib
 import math
+import re
 import sys
 import tomllib
 from collections.abc import Mapping
@@ -125,12 +126,17 @@ class AssumedValue:
 
     # ``why`` first: the field ``key`` shadows the function key() in the class body once it is assigned.
     why: str = key(str, doc="what the value rests on instead of a source")
+    # The range before ``key``, for the same reason as ``why``.
+    low: str = key(str, "", example='"0 m"', doc="the low end of the range the value may lie in, written as the key's own value "
+                                                "(default: half the value); the sensitivity study evaluates the car's decay rate and every limit of "
+                                                "the pure check there")
+    high: str = key(str, "", example='"0.6 m"', doc="the high end of that range (default: twice the value)")
     key: str = key(str, doc='the dotted key, as maglev-opt keys lists it ("loop.delay"; "vehicle.frames.mass" for every frame)')
 
 
 @dataclass(frozen=True)
 class ProblemInfo:
-    name: str = key(str, "", doc="name of the study; results go to results/<name>/ (default: file stem)")
+    name: str = key(str, "", doc="name of the study; results go to `results/<name>/` (default: file stem)")
     title: str = key(str, "", doc="one-line description shown in reports")
     assumed: tuple = key(Records(AssumedValue), (), doc="values without a published source: the report lists them with the "
                                                         "verdicts that rest on them")
@@ -623,13 +629,78 @@ def _cross_checks(source: str, model: ModelOptions, plant: PlantSpec) -> None:
 
 
 def _check_assumed(source: str, info: ProblemInfo) -> None:
-    """Every [[problem.assumed]] key must be a key of the schema (an array of tables' keys without their index)."""
-    known = {row["key"].replace("[]", "") for row in schema_reference()}
+    """Every [[problem.assumed]] key must be a key of the schema (an array of tables' keys without their index), named
+    once, and its range ends (``low``, ``high``) values of that key's kind."""
+    known = {row["key"].replace("[]", ""): row for row in schema_reference()}
+    seen: set[str] = set()
     for i, entry in enumerate(info.assumed):
+        where = f"problem.assumed[{i}]"
         if entry.key not in known:
             hint = difflib.get_close_matches(entry.key, sorted(known), n=1)
-            raise ProblemError(source, f"problem.assumed[{i}].key", f"{entry.key!r} is no problem key",
+            raise ProblemError(source, f"{where}.key", f"{entry.key!r} is no problem key",
                                f"did you mean {hint[0]!r}?" if hint else "name a key that maglev-opt keys lists")
+        if entry.key in seen:
+            raise ProblemError(source, f"{where}.key", f"{entry.key!r} is listed twice", "keep one entry per key")
+        seen.add(entry.key)
+        spec = key_spec(entry.key)
+        for end in ("low", "high"):
+            text = getattr(entry, end)
+            if not text:
+                continue
+            # Each end parsed as the key itself is (its dimension, its range), so that moving the key there cannot fail.
+            try:
+                raw = text if isinstance(spec.kind, U.Dimension) else (int(text) if spec.kind is int else float(text))
+                if not (isinstance(spec.kind, U.Dimension) or spec.kind in (int, float)):
+                    raise ValueError("not a number")
+                _parse_value(source, entry.key, raw, spec)
+            except (ValueError, ProblemError) as exc:
+                why = str(exc).split(": ", 2)[-1].split("; fix:")[0] if isinstance(exc, ProblemError) else "not a number"
+                raise ProblemError(source, f"{where}.{end}", f"{text!r} is not a value of {entry.key} ({why})",
+                                   f"write it as {entry.key} itself is written, e.g. {spec.example or 'a number'}") from None
+
+
+#: A comment that calls its value assumed: the word, not "assumed target" of a value derived from an assumed target.
+_ASSUMED_WORD = re.compile(r"\bassumed\b(?!\s+target)", re.IGNORECASE)
+_TABLE = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?")
+_ASSIGNMENT = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=")
+
+
+def _comment_of(line: str) -> str:
+    """The comment of a TOML line: the text after the first # outside a string ("" without one)."""
+    quote = None
+    for i, ch in enumerate(line):
+        if quote:
+            if ch == quote:
+                quote = None
+        elif ch in "\"'":
+            quote = ch
+        elif ch == "#":
+            return line[i + 1:]
+    return ""
+
+
+def commented_assumed(text: str) -> list[tuple[int, str]]:
+    """(line, dotted key) of every value whose own comment calls it assumed (an array of tables' key without index)."""
+    table, out = "", []
+    for number, line in enumerate(text.splitlines(), start=1):
+        header = _TABLE.match(line)
+        if header:
+            table = header.group(1)
+            continue
+        assignment = _ASSIGNMENT.match(line)
+        if assignment and _ASSUMED_WORD.search(_comment_of(line)):
+            out.append((number, f"{table}.{assignment.group(1)}" if table else assignment.group(1)))
+    return out
+
+
+def _check_assumed_comments(source: str, text: str, info: ProblemInfo) -> None:
+    """A value whose comment says "assumed" must be listed in [[problem.assumed]]: the sensitivity study and the
+    report rank only what the list names, so an assumption left out of it would carry verdicts unmeasured."""
+    listed = {entry.key for entry in info.assumed}
+    for number, dotted in commented_assumed(text):
+        if dotted not in listed:
+            raise ProblemError(source, dotted, f"line {number}'s comment calls the value assumed, but [[problem.assumed]] does not list it",
+                               f'add [[problem.assumed]] key = "{dotted}" with its why, or say in the comment what the value rests on')
 
 
 def parse_document(source: str, document: dict) -> Problem:
@@ -712,7 +783,25 @@ def load_problem(path: str | Path, overrides: list[str] | tuple[str, ...] = (), 
     document = apply_overrides(source, document, list(overrides))
     if values:
         document = set_keys(source, document, values)
-    return parse_document(source, document)
+    problem = parse_document(source, document)
+    _check_assumed_comments(source, text, problem.info)
+    return problem
+
+
+def key_spec(dotted: str) -> KeySpec:
+    """The :class:`KeySpec` of a dotted key ("plant.mass"; "vehicle.frames.mass" for a key of an array of tables)."""
+    _load_features()
+    section, _, name = dotted.rpartition(".")
+    for path, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            spec: KeySpec = f.metadata["spec"]
+            if f"{path}.{f.name}" == dotted:
+                return spec
+            if isinstance(spec.kind, Records) and f"{path}.{f.name}" == section:
+                sub = {g.name: g.metadata["spec"] for g in dataclasses.fields(spec.kind.cls)}
+                if name in sub:
+                    return sub[name]
+    raise KeyError(dotted)
 
 
 def schema_reference() -> list[dict]:

@@ -94,6 +94,14 @@ SPATIAL_FREQUENCY = Dimension("spatial frequency", "rad/m", "1/m")
 _NUMBER = re.compile(r"^\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|nan)\b)(.*)$", re.IGNORECASE)
 
 
+def split_quantity(text: str) -> tuple[float, str]:
+    """(number, unit text) of ``"0.3 m"`` as written (the unit text unparsed); ValueError without a leading number."""
+    match = _NUMBER.match(text)
+    if match is None:
+        raise ValueError(f"{text!r} does not start with a number")
+    return float(match.group(1)), match.group(2).strip()
+
+
 def parse_quantity(text) -> pint.Quantity:
     """Parse ``"4192.5 slug"`` (exactly one number and one unit expression) into a pint quantity.
 

@@ -10,6 +10,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 import pytest
@@ -50,27 +51,44 @@ def modal():
 
 @pytest.mark.slow
 def test_the_readme_session_runs_verbatim(tmp_path, monkeypatch):
-    """The README's notebook session, exactly as printed, in a scratch directory with a copy of problems/."""
+    """The README's notebook session, exactly as printed, in a scratch directory with a copy of problems/.
+
+    Its temporary folder is made under this test's own (``tempfile.tempdir``), so the test sees what it wrote
+    there, and that it wrote nothing into the directory it ran in (the repository's root, for a reader)."""
     from maglev_opt.jobs.run_result import DesignCertificate
     from maglev_opt.jobs.tune import ControllerTuneResult
 
-    shutil.copytree(ROOT / "problems", tmp_path / "problems")
-    monkeypatch.chdir(tmp_path)
+    work, temporary = tmp_path / "work", tmp_path / "tmp"
+    temporary.mkdir()
+    shutil.copytree(ROOT / "problems", work / "problems")
+    before = sorted(p.relative_to(work) for p in work.rglob("*"))
+    monkeypatch.chdir(work)
+    monkeypatch.setattr(tempfile, "tempdir", str(temporary))
     namespace: dict = {"__name__": "__readme__"}
     exec(compile(readme_session(), str(README), "exec"), namespace)
     tuned = [v for v in namespace.values() if isinstance(v, ControllerTuneResult)]
     certificates = [v for v in namespace.values() if isinstance(v, DesignCertificate)]
     assert tuned and all(t.ok and t.design is not None for t in tuned), "the session tunes a verified design"
     assert certificates and all(c.certified for c in certificates), "the session certifies its design"
-    plots = sorted(tmp_path.glob("*.png"))
-    assert plots, "the session plots a response to a PNG file"
+    plots = sorted(temporary.rglob("*.png"))
+    assert plots, "the session plots a response to a PNG file in its temporary folder"
     assert all(p.read_bytes()[:8] == PNG for p in plots)
+    assert sorted(p.relative_to(work) for p in work.rglob("*")) == before, "the session wrote into the directory it ran in"
 
 
 def test_the_readme_session_uses_the_api_it_documents():
     code = readme_session()
     for name in ("mo.load_problem", "mo.closed_form", "mo.tune", "mo.certify_design", "mo.simulate", ".plot("):
         assert name in code
+
+
+def test_the_readme_session_writes_only_into_a_temporary_folder():
+    """Every file the session writes (its plots) goes into a folder of ``tempfile``'s, never the working directory."""
+    code = readme_session()
+    assert "tempfile.mkdtemp(" in code or "tempfile.TemporaryDirectory(" in code
+    plots = re.findall(r"\.plot\(([^)]*)\)", code)
+    assert plots and all(arg.strip() and not arg.strip().startswith(("'", '"')) for arg in plots), \
+        f"a plot is saved to a literal path (the working directory): {plots}"
 
 
 # --------------------------------------------------------------------------- the package

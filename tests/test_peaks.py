@@ -281,3 +281,36 @@ def test_margins_of_a_batch_are_each_loops_own(setting):
     lagged = margins(features(lag), 2)
     assert lagged["phase_margin"][0] == math.inf and lagged["delay_margin"][0] == math.inf
     assert math.isnan(lagged["crossover_frequency"][0]) and lagged["crossover_frequency"][1] == pytest.approx(math.sqrt(99), rel=1e-12)
+
+
+def test_a_peak_on_a_plateau_says_from_when_it_is_reached():
+    """The worksheet's tuned heave channel on the descent: the gap error's maximum falls at the horizon's end, on a
+    steady error reached long before; the limit says from when (within PLATEAU of its peak), checked against matrix
+    exponentials of the same loop at that time and a grid step before it."""
+    import json
+
+    from maglev_opt.analysis.check import (PLATEAU, PLATEAU_SAMPLES, Posing, _expm_value, loop_batch, time_peaks,
+                                           time_structure)
+    from maglev_opt.vehicle import channel_set
+    from problems import ROOT, worksheet
+
+    problem = worksheet()
+    channel = channel_set(problem).channels[0]
+    summary = json.loads((ROOT / "results" / "worksheet" / "summary.json").read_text())
+    gains = [summary["tune"]["channels"][channel.name]["gains"][k] for k in ("Ka", "Kv", "Ki", "Kf")]
+    posing = Posing.of(problem, **channel.tuner_options)
+    table = posing.check(gains)
+    descent = next(c for c in table.limits if c.key.kind == "gap_error" and c.key.scenario == "descent")
+    assert descent.plateau_from is not None and descent.plateau_from < 0.1 * descent.time
+    early = [c for c in table.limits if c.key.kind == "gap_error" and c.key.scenario == "gust"]
+    assert all(c.plateau_from is None for c in early)  # a sharp peak has no plateau
+    P = posing.models.parameters(posing.loop.plant)
+    tp = time_peaks(posing.loop, gains, P, posing.spec.scenarios)
+    k = tp.where[("descent", "gap_error")][descent.model]
+    s, o = int(tp.peaks.scenario[k]), int(tp.peaks.output[k])
+    A, B, C, D = (x[descent.model] for x in loop_batch("peak", time_structure(posing.loop), gains, P, posing.loop.loop_parameters))
+    shift = float(tp.shifts[o])
+    step = float(tp.scenarios.horizons[s] - shift) / (PLATEAU_SAMPLES - 1)
+    at = abs(_expm_value(A, B, C, D, tp.scenarios, s, o, descent.plateau_from - shift))
+    before = abs(_expm_value(A, B, C, D, tp.scenarios, s, o, descent.plateau_from - shift - step))
+    assert at >= descent.value * (1 - PLATEAU) * (1 - 1e-9) and before < descent.value * (1 - PLATEAU)

@@ -44,7 +44,7 @@ def test_tolerance_widens_the_edge_by_the_relative_amount_and_margin_is_relative
 def test_units_come_from_field_metadata():
     assert units_of(Gains) == {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m"}
     assert Gains.UNITS["omega_z"] == "rad/s"
-    assert units_of(Limit) == {"time": "s", "margin_to_bound": "1", "value_tolerance": "1"}
+    assert units_of(Limit) == {"time": "s", "margin_to_bound": "1", "value_tolerance": "1", "plateau_from": "s"}
 
 
 def test_finite_turns_every_nonfinite_number_into_null():
@@ -101,3 +101,14 @@ def test_a_limit_is_named_by_its_key_and_the_label_is_derived_never_parsed():
         Limit.check("peak gap error, gust", 1.0, 1.0, "upper", "m")
     with pytest.raises(ValueError):
         K("gap")
+
+
+def test_mirror_image_modules_that_tie_to_rounding_name_the_first():
+    """A limit names the first of the modules within 1e-9 of the worst (mirror images differ by rounding only), and the
+    next one when it is worse by more than that."""
+    from maglev_opt.results import first_of_extreme
+
+    assert first_of_extreme([1.0, 3.0, 3.0 * (1 - 1e-13), 2.0]) == 1
+    assert first_of_extreme([3.0 * (1 - 1e-13), 3.0, 1.0]) == 0
+    assert first_of_extreme([3.0 * (1 - 1e-6), 3.0, 1.0]) == 1
+    assert first_of_extreme([1.0, 0.5, 0.5 * (1 + 1e-12)], largest=False) == 1

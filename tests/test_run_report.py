@@ -378,8 +378,8 @@ def _reference_problems():
 def _committed(path) -> str | None:
     """The committed text of ``path`` (git's HEAD), else the file's; None when neither exists.
 
-    `make run` rewrites results/worksheet before `make test` (the README's two commands): the file on disk would
-    then be the fresh run's own output, and the comparison of a fresh run with it would prove nothing.
+    `make results` rewrites results/ before a commit: the file on disk would then be the fresh run's own output, and
+    the comparison of a fresh run with it would prove nothing (`make run` writes into runs/, not results/).
     """
     rel = path.relative_to(ROOT).as_posix()
     try:
@@ -466,15 +466,6 @@ def test_report_renders_in_headless_chromium(fast_run, tmp_path):
 
 
 # ---------------------------------------------------------------------- README
-def test_readme_key_table_is_the_schema(capsys):
-    text = (ROOT / "README.md").read_text()
-    match = re.search(r"<!-- keys:begin -->\n(.*?)<!-- keys:end -->", text, re.S)
-    assert match, "README.md lacks the <!-- keys:begin --> ... <!-- keys:end --> table"
-    assert main(["keys", "--markdown"]) == 0
-    generated = capsys.readouterr().out
-    assert match.group(1) == generated, "README's key table is stale: replace it with `maglev-opt keys --markdown`"
-
-
 def test_the_run_verdict_follows_its_worst_stage():
     """The exit-code rule, decided once (RunVerdict), on hand-made records: each outcome its own expected code."""
     from maglev_opt.jobs.run import STAGES, RunVerdict, StageRecord

@@ -33,7 +33,7 @@ from ..model.closed_loop import PEAK_OUTPUTS, LoopStructure, loop_matrices, peak
 from ..results import RATE, Limit
 from .frequency import LoopGains, features, margins_table
 from .limits import ACCURACY, TIME_KINDS, LimitSpec, LimitTable, worst_index
-from .modal import ModalLoops, Peaks, ScenarioSet, refine_peaks, sampled_peaks, scan_grid
+from .modal import ModalLoops, Peaks, ScenarioSet, refine_peaks, sampled_peaks, scan_grid, signals_at
 
 __all__ = ["REFERENCE_PADE_ORDER", "TIME_PADE_ORDER", "Posing", "TimePeaks", "check", "loop_batch", "time_structure", "time_peaks"]
 
@@ -285,6 +285,12 @@ def check(loop, gains, models, spec: LimitSpec, *, plant=None) -> LimitTable:
             if spread > c.value_tolerance:
                 limits[j] = replace(Limit.check(c.key, c.value, c.bound, c.sense, c.unit, model=c.model, time=c.time, active=c.active,
                                                 value_tolerance=spread), delay_model=c.delay_model)
+        # A late peak may sit on a plateau (the descent's steady error): say from when it is reached.
+        late = [(j, sc, kind, i) for j, sc, kind, i in to_verify
+                if limits[j].time > PLATEAU_LATE * float(time.scenarios.horizons[time.peaks.scenario[time.where[(sc, kind)][i]]])]
+        for (j, *_), reached in zip(late, first_reached(time, [(sc, kind, i) for _, sc, kind, i in late]) if late else []):
+            if reached < (1.0 - PLATEAU_EARLIER) * limits[j].time:
+                limits[j] = replace(limits[j], plateau_from=reached)
     robustness = _worst_robustness([r for r, ok in zip(rob, stable) if r is not None and ok])
     objective = _objective(spec, models, stable, time, loop, gains, P)
     return LimitTable(tuple(limits), values, tuple(entries), robustness, objective, gains)
@@ -307,6 +313,34 @@ def _objective(spec: LimitSpec, models, stable, time, loop, gains, P) -> float |
         gust = next(s for s in spec.scenarios if s.name == "gust")
         return _ise(A[0], B[0], C[0], float(gust.values[0][0]))
     return None
+
+
+#: A peak reached on a plateau (a ramp's steady error under integral action is flat for seconds while rounding picks
+#: the instant of its maximum): the first time the output comes within PLATEAU (relative) of its peak, on a uniform grid
+#: of PLATEAU_SAMPLES over the scenario's horizon.
+PLATEAU = 1e-3
+PLATEAU_SAMPLES = 4001
+#: Only a peak later than this share of its horizon is looked at (a plateau ends at the horizon or a breakpoint; an early
+#: peak has none worth the 4,000 samples), and its plateau is reported when it starts this much (relative) earlier.
+PLATEAU_LATE, PLATEAU_EARLIER = 0.2, 0.1
+
+
+def first_reached(time: TimePeaks, wanted: list[tuple[str, str, int]]) -> list[float]:
+    """For each time peak (scenario, kind, model), the first time (physical clock) its output is within PLATEAU of the
+    peak: the peak's own time where it stands alone, the start of the plateau where the output is flat at its peak."""
+    ks = [time.where[(s, kind)][m] for s, kind, m in wanted]
+    pk = time.peaks.take(np.array(ks))
+    out = []
+    for j in range(len(ks)):
+        end = float(time.scenarios.horizons[pk.scenario[j]] - time.shifts[pk.output[j]])
+        tau = np.linspace(0.0, end, PLATEAU_SAMPLES)
+        n = len(tau)
+        y = signals_at(time.loops, time.scenarios, np.full(n, int(pk.model[j])), np.full(n, int(pk.output[j])),
+                       np.full(n, int(pk.scenario[j])), tau)[0]
+        near = np.flatnonzero(np.abs(y) >= abs(float(pk.value[j])) * (1.0 - PLATEAU))
+        first = min(float(tau[near[0]]), float(pk.tau[j])) if near.size else float(pk.tau[j])
+        out.append(first + float(time.shifts[pk.output[j]]))
+    return out
 
 
 def _verify_time_peaks(loop, gains, P, time: TimePeaks, wanted: list[tuple[str, str, int]]) -> list[float]:

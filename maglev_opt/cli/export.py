@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ..display import Display, table
+from ..display import Display, limit_pair, table
 from ..errors import DesignFailure, UsageError
 
 # The job is imported in the handler: building the parser (--help) imports no numerics.
@@ -45,17 +45,18 @@ def run(args) -> int:
     if result.status in ("unstable", "proof_failed", "limits_not_met"):
         if not args.json:
             print(render(problem, result))
-        raise DesignFailure(_failure_message(result), summary if args.json else None)
+        raise DesignFailure(_failure_message(result, Display(problem.display)), summary if args.json else None)
     print(dumps(summary) if args.json else render(problem, result))
     return 0
 
 
-def _failure_message(result) -> str:
+def _failure_message(result, show: Display) -> str:
     if result.status == "unstable":
         return f"the sampled loop is unstable at {result.sample_rate_hz:g} Hz (spectral radius {result.spectral_radius:.6g}); C written to the --out directory"
     if result.status == "proof_failed":
         return f"the C does not equal the design: host {result.host.get('status')}, target {result.target.get('status')} ({result.host.get('reason') or result.target.get('reason', '')})"
-    failed = ", ".join(f"{r['name']} = {r['value']:.4g} {r['unit']} (bound {r['bound']:.4g})" for r in result.limits if not r["satisfied"])
+    failed = ", ".join(f"{r['name']} = {v} (bound {b})" for r in result.limits if not r["satisfied"]
+                       for v, b in [limit_pair(r["value"], r["bound"], r["unit"], show)])
     lowest = result.sweep.get("lowest_rate_meeting_limits_hz") if result.sweep else None
     return f"at {result.sample_rate_hz:g} Hz the digital loop breaks {failed}" + (f"; the sweep meets every limit from {lowest:g} Hz" if lowest else "")
 
@@ -117,9 +118,9 @@ def render(problem, result) -> str:
                                                  f"(command {show.ampere_turns(max(e['peak_coil_command']))}"
                                                  + (f", saturated in {e['samples_at_or_beyond_limit']} samples" if e["saturated"] else ", no saturation")
                                                  + f"); gap error {show.length(max(e['peak_gap_error']))}; "
-                                                 f"SC ramp {max(e['peak_sc_ramp_rate']) / 1e3:.4g} kA-turn/s"
+                                                 f"SC ramp {show.ampere_turns(max(e['peak_sc_ramp_rate']))}/s"
                                                  + (f"; smallest gap {show.length(min(e['min_gap']))}" if e.get("min_gap") else "")))
-        parts.append(table(rows, "The exported law on the 12-module car, worst module (per-module peaks in controller.json: car; "
+        parts.append(table(rows, "The exported law on the car, worst magnet (per-magnet peaks in controller.json: car; "
                                  f"delay {result.car['delay_model'].split(':')[0]})"))
     if result.anti_windup:
         a = result.anti_windup

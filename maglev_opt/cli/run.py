@@ -15,10 +15,21 @@ DEFAULT_PROBLEM = "problems/worksheet.toml"
 
 def add_parser(sub, add_problem_arguments) -> None:
     p = sub.add_parser("run", help="the whole study: closed form, tuning, robustness, certificates, vehicle, sweep; report.html "
-                       "(--resume continues a stopped run)")
+                       "(--resume: continue a stopped run; see run --help)")
     add_problem_arguments(p, default_problem=DEFAULT_PROBLEM)
     add_sweep_arguments(p, prefix="sweep stage: ")
     p.set_defaults(handler=run)
+
+
+def closing_summary(result) -> str:
+    """The report's first screen as text (verdict, gains, binding limits, vehicle, largest sensitivity), from summary.json's
+    own rendering, so the terminal says what the page says."""
+    import json
+
+    from ..report.html import answer_text
+    from ..results import finite
+
+    return answer_text(json.loads(json.dumps(finite(result.to_dict()))))
 
 
 def run(args) -> int:
@@ -44,5 +55,6 @@ def run(args) -> int:
                 for name, st in result.stages.items()]
         print(f"maglev-opt run: {problem.name} ({problem.mode} mode): {result.status} in {result.seconds:.1f} s")
         print(table(rows, "Stages"))
-        print(f"\nwrote {out}/report.html, summary.json, problem.toml and figures/")
+        print("\n" + closing_summary(result))
+        print(f"\nwrote {out}/report.html, summary.json, problem.toml and figures/\nreport: {out / 'report.html'}")
     return int(result.exit_code)

@@ -1,4 +1,4 @@
-"""``maglev-opt vehicle``: the 12-module vehicle, the nonlinear check and ride quality for a design."""
+"""``maglev-opt vehicle``: the problem's car (its magnets, frames and body), the nonlinear check and ride quality for a design."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from ..errors import DesignFailure
 
 
 def add_parser(sub, add_problem_arguments) -> None:
-    p = sub.add_parser("vehicle", help="12 canted modules: heave/sway/pitch/yaw, nonlinear validation, ride quality, certificate")
+    p = sub.add_parser("vehicle", help="the car (every magnet, its frames and body): stability, certificate, limits at every magnet, "
+                       "the nonlinear car, ride quality")
     add_problem_arguments(p)
     p.add_argument("--design", default="analytic", metavar="analytic|tuned|FILE.json",
                    help="where the gains come from (default analytic: the closed form at each channel's plant)")
@@ -96,7 +97,7 @@ def _motion_text(name: str, motion: dict, show) -> str:
     gaps = motion.get("gaps")
     parts = []
     if gaps:
-        parts.append(f"gap error {show.length(gaps['peak'])} at {gaps['time']:.3g} s (module {gaps['worst_module']}, worst of 12)")
+        parts.append(f"gap error {show.length(gaps['peak'])} at {gaps['time']:.3g} s (module {gaps['worst_module']}, worst of {len(gaps['per_module_sampled'])})")
     if name == "descent":
         # The body follows the guideway down: its absolute heave is the drop, the tracking error is what matters.
         parts.append(f"heave relative to the guideway {value('z_rel', motion['z_rel'])} at {motion['z_rel']['time']:.3g} s "

@@ -18,7 +18,7 @@ from ..codegen import HOST_TOLERANCE, c_step, compile_host, relative_error
 from ..model.loop_model import loop_model
 from ..model.sampled import VehicleLaw
 from ..problem import Problem
-from ..results import Limit, LimitKey
+from ..results import Limit, LimitKey, first_of_extreme
 from .anti_windup import anti_windup_scenario, saturating_step
 
 #: The car's small-signal check: the nonlinear car with the discrete law against the linear sampled-data car on the
@@ -70,9 +70,10 @@ def _car_limits(problem: Problem, model_name: str, entry: dict, scenario: str, n
     rows = []
 
     def worst(kind, values, bound, unit, sense="upper", strict=False):
-        i = int(np.argmax(values) if sense == "upper" else np.argmin(values))
+        i = first_of_extreme(values, largest=sense == "upper")  # the first of mirror-image modules that tie to rounding
+        extreme = float(np.max(values) if sense == "upper" else np.min(values))
         key = LimitKey(kind, scenario, module=i + 1, car=model_name)
-        rows.append(dict(Limit.check(key, float(values[i]), bound, sense, unit, strict=strict, active=False).to_dict(),
+        rows.append(dict(Limit.check(key, extreme, bound, sense, unit, strict=strict, active=False).to_dict(),
                          scenario=scenario, module=i + 1, car_model=model_name, delay_model=CAR_DELAY_MODEL))
 
     if gap_bound > 0:

@@ -437,9 +437,21 @@ class RunStudy:
             (problems if name == chosen else others).extend(f"{name}: {f}" for f in study.failures)
         self.result.vehicle = out
         self.result.vehicle_choice = VehicleChoice(chosen, why, tuple(others))
+        if self.problem.info.assumed:
+            self.result.assumptions = self._sensitivities(chosen)
         if problems:
             return "failed", "; ".join(problems)
         return "ok", f"{chosen} design ({why})" + (f"; the design not chosen fails: {'; '.join(others)}" if others else "")
+
+    def _sensitivities(self, chosen: str):
+        """What rests on each assumed value, for the design the study stands behind (its binding limits, if tuned)."""
+        from .assumptions import sensitivity_study
+
+        design = {**self.designs, **self.vehicle_only}[chosen]
+        active = ()
+        if chosen == "tuned" and self.result.tune is not None:
+            active = tuple(c.key for c in self.result.tune.result.constraints if c.active and c.key is not None)
+        return sensitivity_study(self.problem, design, active)
 
     def _chosen_design(self) -> tuple[str, str]:
         """The design the study stands behind: the tuned one when its tuning is verified, else the closed form."""

@@ -93,6 +93,37 @@ def assumed_values(problem: Problem) -> list[dict]:
     return out
 
 
+def assumptions_with_sensitivities(problem: Problem, study) -> tuple[list[dict], dict | None]:
+    """Every [[problem.assumed]] entry (:func:`assumed_values`) with its measured ``sensitivities``, ranked by influence
+    (largest first), and the study's own figures; entries keep the file's order, with ``sensitivities`` None, before
+    the vehicle stage measured them."""
+    entries = assumed_values(problem)
+    if study is None:
+        return [dict(e, sensitivities=None) for e in entries], None
+    data = study.to_dict()
+    measured = {e["key"]: e for e in data.pop("entries")}
+    order = {key: i for i, key in enumerate(measured)}
+    ranked = sorted(entries, key=lambda e: order.get(e["key"], len(order)))
+    return [dict(e, sensitivities={k: v for k, v in measured[e["key"]].items() if k not in ("key", "why")}
+                 if e["key"] in measured else None) for e in ranked], data
+
+
+def car_description(problem: Problem) -> dict:
+    """What the problem's car is, for every sentence that names it: its magnets, its frames, and whether it is the
+    worksheet's car (its 12 canted modules on one body), on which alone the worksheet's slips bear."""
+    from ..vehicle import N_MODULES
+
+    veh = problem.section("vehicle")
+    magnets, frames = len(veh.magnets) or N_MODULES, len(veh.frames)
+    worksheet = not veh.magnets and not veh.frames
+    if worksheet:
+        text = f"the worksheet's {magnets}-module car"
+    else:
+        text = f"the {magnets}-magnet car" + (f" on {frames} levitation frame{'s' if frames != 1 else ''}" if frames else "")
+    return {"magnets": magnets, "frames": frames, "worksheet_car": worksheet, "description": text,
+            "magnet_word": "module" if worksheet else "magnet"}
+
+
 def worksheet_slips(mode: str, inertia_given: bool = False) -> list[dict]:
     """The worksheet's slips and, per slip, the correction this run applies (physics mode) or none.
 
@@ -293,6 +324,7 @@ class RunResult:
     certificate: dict | None = None  # design -> DesignCertificate
     vehicle: dict | None = None  # design -> maglev_opt.jobs.vehicle.VehicleStudy
     vehicle_choice: VehicleChoice | None = None
+    assumptions: Any = None  # maglev_opt.jobs.assumptions.SensitivityStudy of the chosen design (the vehicle stage's)
     sweep: Any = None  # maglev_opt.sweep.SweepResult
     sweep_scope: str | None = None
     export: Any = None  # maglev_opt.jobs.export.ExportResult
@@ -314,14 +346,17 @@ class RunResult:
         return {"name": p.name, "title": p.info.title, "source": p.source, "mode": p.mode, "digest": p.digest(),
                 "display": dataclasses.asdict(p.display), "has_sweep": p.sweep is not None,
                 "scenarios": dataclasses.asdict(p.scenarios), "limits": dataclasses.asdict(p.limits),
-                "uncertainty": dataclasses.asdict(p.uncertainty)} | ({"assumed": assumed_values(p)} if p.info.assumed else {})
+                "uncertainty": dataclasses.asdict(p.uncertainty), "car": car_description(p)} | (
+                    {"assumed": assumed_values(p)} if p.info.assumed else {})
 
     def to_dict(self) -> dict:
         """summary.json: SI numbers with the ``units`` map; the keys of the run's JSON contract."""
         veh = self.problem.section("vehicle")
         out: dict = {"status": self.status, "exit_code": self.exit_code, "problem": self.problem_dict(), "units": summary_units(),
                      "stages": {name: st.to_dict() for name, st in self.stages.items()},
-                     "slips": worksheet_slips(self.problem.mode, veh.pitch_inertia is not None and veh.yaw_inertia is not None),
+                     # The worksheet's slips bear on its own model: shown in worksheet mode or on the worksheet's car only.
+                     "slips": (worksheet_slips(self.problem.mode, veh.pitch_inertia is not None and veh.yaw_inertia is not None)
+                               if self.problem.mode == "worksheet" or car_description(self.problem)["worksheet_car"] else []),
                      "figures": [f.to_dict() for f in self.figures]}
         if self.analytic is not None:
             analytic = self.analytic.to_dict()
@@ -335,6 +370,10 @@ class RunResult:
                 out[name] = {design: _dict(r) for design, r in per_design.items()}
         if self.vehicle_choice is not None:
             out["vehicle_choice"] = self.vehicle_choice.to_dict()
+        if self.problem.info.assumed:
+            out["assumptions"], study = assumptions_with_sensitivities(self.problem, self.assumptions)
+            if study is not None:
+                out["assumption_study"] = study
         if self.sweep is not None:
             out["sweep"] = dict(self.sweep.to_dict(), **({"scope": self.sweep_scope} if self.sweep_scope else {}))
         if self.export is not None:

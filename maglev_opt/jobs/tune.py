@@ -8,9 +8,10 @@ from dataclasses import dataclass
 
 from .. import progress
 from ..design.tuning import Tuner, TuneResult, TuneStatus, tuning_leads
+from ..display import Display, limit_pair
 from ..model.channels import Controller
 from ..problem import Problem
-from ..results import Limit
+from ..results import Limit, LimitList
 from .analytic import analytic_study, units_map
 
 __all__ = ["ControllerTuneResult", "TuneStudy", "channel_closed_forms", "tune_controller", "tune_study", "tuned_design", "violations"]
@@ -107,6 +108,8 @@ def violations(result) -> str:
     worksheet's inertia, a decentralized design), the text says so: they stretch the mass range that design must hold.
     A controller of several channels (modal) gives each mode its own design: no such note.
     """
+    problem = getattr(result, "problem", None)
+    show = Display(problem.display) if problem is not None else None
     light = {}
     shared = len(getattr(result, "channels", ())) <= 1  # one design over every model (a TuneResult, or one channel)
     for m in result.models if shared else ():
@@ -122,9 +125,12 @@ def violations(result) -> str:
                      + (f", unstable at {model['unstable_frequency_hz']:.4g} Hz" if "unstable_frequency_hz" in model else "") + ")")
         elif model:
             where = f" at mass factor {model['mass_factor']:.3g}"
-        value, bound = _told_apart(c.value, c.bound)
-        unit = "" if c.unit in ("", "1") else f" {c.unit}"
-        parts.append(f"{c.name} = {value}{unit} (bound {bound}{unit}){where}")
+        if show is not None:
+            value, bound = limit_pair(c.value, c.bound, c.unit, show)
+        else:  # no problem to give display units: SI, told apart the same way
+            unit = "" if c.unit in ("", "1") else f" {c.unit}"
+            value, bound = (x + unit for x in _told_apart(c.value, c.bound))
+        parts.append(f"{c.name} = {value} (bound {bound}){where}")
     if parts and light:
         names = " and ".join(f"the {k} mode (mass factor {v:.3g})" for k, v in sorted(light.items(), key=lambda kv: kv[1]))
         parts.append(f"{names} {'is' if len(light) == 1 else 'are'} lighter than the module's own loop: the decentralized "
@@ -191,14 +197,16 @@ class ControllerTuneResult:
 
     @property
     def constraints(self) -> list[Limit]:
-        """Every channel's limits, with ``channel`` set (several channels) and ``model`` indexing :attr:`models`."""
+        """Every channel's limits, with ``channel`` set (several channels) and ``model`` indexing :attr:`models`: a list,
+        with ``.to_dataframe(units="display")`` for a notebook (:class:`~maglev_opt.results.LimitList`)."""
+        display = None if self.problem is None else self.problem.display
         if len(self.results) == 1:
-            return list(self.results[0].constraints)
+            return LimitList(self.results[0].constraints, display=display, models=self.models)
         out, offset = [], 0
         for ch, r in zip(self.channels, self.results):
             out += [dataclasses.replace(c.with_key(c.key.replace(channel=ch.name)), model=c.model + offset) for c in r.constraints]
             offset += len(r.models)
-        return out
+        return LimitList(out, display=display, models=self.models)
 
     @property
     def violated(self) -> list[Limit]:

@@ -11,11 +11,13 @@ import numpy as np
 from ..analysis.responses import simulate, worksheet_scenarios
 from ..analysis.robustness import pade_label
 from ..certify.policy import blockwise_certificate, certify_loop
+from ..display import Display, limit_pair
 from ..linalg import balance
 from ..model.closed_loop import StateSpace
 from ..model.loop_model import VEHICLE_CORRECTIONS, LoopModel, loop_model
 from ..problem import Problem
-from ..results import RATE, Limit, LimitKey
+from ..results import RATE, Limit, LimitKey, first_of_extreme
+from ..schema._layout import suspension_matrix
 from ..vehicle import (
     GAIN_NAMES,
     N_MODULES,
@@ -138,7 +140,8 @@ class VehicleStudy:
         agreement = self.nonlinear_vehicle.get("small_signal")
         if agreement is not None and not agreement["agrees"]:
             out.append(f"the nonlinear vehicle does not agree with the linear loop within {agreement['tolerance']:g} on small inputs")
-        out += [f"{c.name} = {c.value:.4g} {c.unit} (bound {c.bound:.4g})" for c in self.limits if not c.satisfied]
+        show = Display(self.problem.display)
+        out += [f"{c.name} = {v} (bound {b})" for c in self.limits if not c.satisfied for v, b in [limit_pair(c.value, c.bound, c.unit, show)]]
         return out
 
     def to_dict(self) -> dict:
@@ -332,7 +335,6 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
             modes["unactuated"] = _unactuated(body, controller)
         form = "coupled rigid body" if not body.layout.frames else f"coupled body and {len(body.layout.frames)} levitation frames"
         factor, motion_names = body.vertical, dof_names
-        n_dof = len(dof_names)
         velocity_rows = [vehicle.state_names.index(f"d{n}") for n in dof_names]
         inertia, shape_names = np.diag(mass_matrix), dof_names
         shape = lambda w: _dominant_motion(vehicle.A, w, velocity_rows, inertia, shape_names)  # noqa: E731
@@ -346,7 +348,7 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
             certificate = _full_certificate(vehicle) if stability["stable"] else {
                 "certified": False, "status": "not_certified", "decay_rate": None, "reason": stability["reason"]}
         else:
-            split = force_free_split(_force_rows(body), 2 * n_dof, model.structure.n_states - 2)
+            split = _force_free_split(model, controller, body)
             simulated = quotient(vehicle, split)
             stability = _stability(simulated.A, f"quotient by the {len(split.integrators)} force-free integrator combinations", shape)
             groups = {"gap errors": tuple(f"gap_error_{i + 1}" for i in range(n_modules)), "body motions": dof_names,
@@ -530,7 +532,7 @@ def _mode_loops(dec, model: LoopModel, controller: Controller, drives_force_free
             raise ValueError(f"block {block.name}: {len(acting)} channels for {block.axis_rows.shape[0]} actuated combinations")
         poles = dec.block_loop(model.structure, block_gains, loop, block).poles
         worst = poles[np.argmax(poles.real)]
-        main = by_name.get(block.name.split(" and ")[0])
+        main = by_name.get(block.motions[0])
         out.append({"name": block.name, "states": int(2 * len(block.dofs) + block.axis_rows.shape[0] * (model.structure.n_states - 2)),
                     "mass_factor": main.mass_factor if main else None, "stiffness_factor": main.stiffness_factor if main else None,
                     "spectral_abscissa": float(worst.real), "frequency_hz": abs(float(worst.imag)) / (2 * math.pi),
@@ -571,65 +573,92 @@ def _nonlinear_vehicle(problem: Problem, model: LoopModel, body, gains, channels
                      "rail contact at 1 % of the nominal gap; no anti-windup (the continuous law)"}
 
 
-#: The roll damping ratios of the decay-rate sensitivity (vehicle.roll_damping is an assumed value), the problem's own added.
-ROLL_DAMPING_RANGE = (0.0, 0.025, 0.05, 0.1)
+def _passive_shares(A: np.ndarray, eigenvalue: complex, dof_names, state_names, body) -> dict:
+    """What holds and damps one mode passively: the shares of its elastic energy q^H K q and of its dissipation
+    q'^H C q' held by each passive element of the body (the frames' air springs and dampers, the magnets' fringing
+    field and its eddy-current damping), from the mode's own eigenvector. The magnets' controlled force is the rest:
+    where the controller acts on the mode it holds it too, and these shares say only how the passive part splits."""
+    w, X = np.linalg.eig(A)
+    v = X[:, int(np.argmin(np.abs(w - eigenvalue)))]
+    q = v[[state_names.index(n) for n in dof_names]]
+    dq = v[[state_names.index(f"d{n}") for n in dof_names]]
+    springs = suspension_matrix(body.layout, "stiffness") if body.layout.frames else np.zeros_like(body.passive_stiffness)
+    dampers = suspension_matrix(body.layout, "damping") if body.layout.frames else np.zeros_like(body.passive_damping)
+    parts = {"stiffness": {"the air springs": springs, "the magnets' fringing field": body.passive_stiffness - springs},
+             "damping": {"the air springs' dampers": dampers, "the magnets' eddy-current damping": body.passive_damping - dampers}}
+    out = {}
+    for what, elements in parts.items():
+        x = q if what == "stiffness" else dq
+        energy = {name: max(float(np.real(np.conj(x) @ M @ x)), 0.0) for name, M in elements.items()}
+        total = sum(energy.values())
+        out[what] = {name: (e / total if total > 0 else 0.0) for name, e in energy.items()}
+    return out
 
 
 def _decay_rate_origin(problem: Problem, model: LoopModel, gains, channels, names, vehicle: StateSpace, split,
                        body) -> dict:
-    """Which mode sets the car's decay rate, whether the controller acts on it, and how it moves with vehicle.roll_damping.
+    """Which mode sets the car's decay rate, whether the controller acts on it, and what holds and damps it.
 
     The slowest eigenvalue of the certified loop (the quotient for a decentralized car) is named by its body motion's share
-    of the kinetic energy; the controller acts on a body coordinate when its channels see it (channels @ J[:, k] != 0). The
-    sensitivity is the eigenvalue decay rate -max Re(lambda) of the same loop rebuilt at each roll damping ratio
-    (eigenvalues only, not certificates).
+    of the kinetic energy; the controller acts on a body coordinate when its channels see it (channels @ J[:, k] != 0).
+    What holds and damps it is read from its eigenvector (:func:`_passive_shares`), so the sentence is the car's own;
+    how the rate moves with each assumed value is the run's sensitivity study (summary.json ``assumptions``).
     """
-    p = model.plant
     axis_rows, dof_names = body.geometry.axis_rows, body.dof_names
     W = np.eye(axis_rows.shape[0]) if channels is None else np.asarray(channels)
     velocity_rows = [vehicle.state_names.index(f"d{n}") for n in dof_names]
-
-    def motion(name):
-        return body.layout.mode_name(dof_names.index(name))
-
-    def slowest_of(car: StateSpace) -> tuple[complex, dict]:
-        A = car.A if split is None else quotient(car, split).A
-        eig = np.linalg.eigvals(A)
-        w = eig[np.argmax(eig.real)]
-        w = complex(w.real, abs(w.imag))
-        inertia = np.diag(np.asarray(mass_of[id(car)]))
-        return w, _dominant_motion(car.A, w, velocity_rows, inertia, dof_names)
-
-    mass_of = {}
-
-    def car_at(roll_damping):
-        damped = vehicle_body(problem, p, roll_damping=roll_damping)
-        car = _coupled_car(model, gains, damped, channels, names)
-        mass_of[id(car)] = damped.mass_matrix
-        return car
-
-    own = problem.section("vehicle").roll_damping
-    mass_of[id(vehicle)] = body.mass_matrix
-    slowest, shares = slowest_of(vehicle)
+    A = vehicle.A if split is None else quotient(vehicle, split).A
+    eig = np.linalg.eigvals(A)
+    slowest = eig[np.argmax(eig.real)]
+    slowest = complex(slowest.real, abs(slowest.imag))
+    shares = _dominant_motion(vehicle.A, slowest, velocity_rows, np.diag(body.mass_matrix), dof_names)
     main = max(shares, key=shares.get)
-    k = dof_names.index(main)
-    seen = float(np.abs(W @ axis_rows[:, k]).max()) > 1e-9 * float(np.abs(axis_rows).max())
-    sweep = []
-    for zeta in sorted(set(ROLL_DAMPING_RANGE) | {own}):
-        w, sh = slowest_of(car_at(zeta))
-        sweep.append({"roll_damping": float(zeta), "decay_rate": float(-w.real), "slowest_mode": motion(max(sh, key=sh.get)),
-                      "slowest_share": float(max(sh.values()))})
+    motion = body.layout.mode_name(dof_names.index(main))
+    seen = float(np.abs(W @ axis_rows[:, dof_names.index(main)]).max()) > 1e-9 * float(np.abs(axis_rows).max())
+    passive = _passive_shares(vehicle.A, slowest, dof_names, vehicle.state_names, body)
+
+    def named(split_of: dict) -> str:
+        ranked = sorted(((v, k) for k, v in split_of.items() if v >= 0.005), reverse=True)
+        return " and ".join(f"{k} ({100 * v:.0f} %)" for v, k in ranked) if ranked else "nothing passive"
+
+    def carrier(dof: str) -> str:
+        return f"frame {dof.partition('_')[0]}" if "_" in dof else "the body"
+
+    # Every motion with a tenth of the mode's kinetic energy or more, by what carries it ("the body's sway (71 %)").
+    moving = sorted(((v, k) for k, v in shares.items() if v >= 0.1), reverse=True) or [(shares[main], main)]
+    by_carrier: dict = {}
+    for v, dof in moving:
+        by_carrier.setdefault(carrier(dof), []).append(f"{body.layout.mode_name(dof_names.index(dof)).split('_')[-1]} ({100 * v:.0f} %)")
+    motions = "; ".join(f"{c}'s " + " and ".join(m) for c, m in by_carrier.items())
+    held, damped = named(passive["stiffness"]), named(passive["damping"])
+    which = "pair" if abs(slowest.imag) > 0 else "mode (a real pole)"
+    why = (f"the slowest {which} is {motions} of its kinetic energy; the controller's channels "
+           + ("see it, and the magnets' controlled force acts on it beside the passive elements: " if seen
+              else "do not see it (the controller does not act on it): ")
+           + f"it is held by {held} and damped by {damped} (shares of its passive elastic energy and of its passive dissipation)")
     return {"eigenvalue": {"re": float(slowest.real), "im": float(slowest.imag)}, "frequency_hz": slowest.imag / (2 * math.pi),
-            "motion_energy_shares": shares, "dominant_motion": main, "dominant_mode": motion(main),
+            "motion_energy_shares": shares, "dominant_motion": main, "dominant_mode": motion,
             "dominant_share": float(shares[main]), "controller_acts_on_it": bool(seen),
-            "why": (f"the slowest pair is {100 * shares[main]:.2f} % {motion(main)} (kinetic energy), "
-                    + ("which the controller's channels see" if seen else
-                       "which the controller's channels do not see (it does not act on it): only the passive "
-                       "fringing field and its eddy-current damping vehicle.roll_damping act on it")),
-            "roll_damping": float(own),
-            "roll_damping_sensitivity": {"what": "eigenvalue decay rate -max Re(lambda) of the car's loop rebuilt at each "
-                                                 "vehicle.roll_damping (eigenvalues, not certificates)",
-                                         "points": sweep}}
+            "held_by": passive["stiffness"], "damped_by": passive["damping"], "why": why}
+
+
+def certified_loop(problem: Problem, model: LoopModel, controller: Controller, body=None) -> np.ndarray:
+    """The state matrix of the loop the vehicle stage certifies for ``controller``: the coupled car (physics mode), by
+    the force-free integrators' quotient where the controller drives them; worksheet mode's module loop."""
+    if problem.mode == "worksheet":
+        return model.closed_loop(list(controller.gains[0])).A
+    body = vehicle_body(problem, model.plant) if body is None else body
+    vehicle = _coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
+    split = _force_free_split(model, controller, body)
+    return vehicle.A if split is None else quotient(vehicle, split).A
+
+
+def _force_free_split(model: LoopModel, controller: Controller, body):
+    """The split of the car's states by the force-free integrator combinations, where the controller drives them
+    (None where it does not: the full loop is certified, no quotient)."""
+    if not controller.drives_force_free(body.geometry.axis_rows):
+        return None
+    return force_free_split(_force_rows(body), 2 * len(body.dof_names), model.structure.n_states - 2)
 
 
 def _coupled_car(model: LoopModel, gains, body, channels, names) -> StateSpace:
@@ -712,8 +741,22 @@ def _exact_delay_limits(problem: Problem, model: LoopModel, gains, channels, nam
                       f"converge within {DELAY_REFINEMENT:g})")
     for i, c in zip(mine, previous):
         labelled[i] = replace(c, delay_model=label)
-    motions["step_passing"].update(per_module=per_module, delay_model=label)
+    # The same limits on the problem's own delay model, before the refinement: what the tuner's loop model says of them.
+    before = [{"name": pade[i].name, "value": pade[i].value, "unit": pade[i].unit, "module": pade[i].key.module,
+               "delay_model": pade_label(model)} for i in mine]
+    motions["step_passing"].update(per_module=per_module, delay_model=label, on_the_problems_delay_model=before)
     return labelled
+
+
+def _plateau_from(response, name: str, t: float, peak: float) -> float | None:
+    """The first sample where output ``name`` is within PLATEAU of its ``peak``, where that is well before the peak's
+    time ``t`` (the descent's steady error is flat for seconds; rounding picks the instant of its maximum); else None."""
+    from ..analysis.check import PLATEAU, PLATEAU_EARLIER
+
+    y = np.abs(np.asarray(response.y[:, response.system.output_names.index(name)]))
+    near = np.flatnonzero(y >= peak * (1.0 - PLATEAU))
+    first = float(response.t[near[0]]) if near.size else t
+    return first if first < (1.0 - PLATEAU_EARLIER) * t else None
 
 
 def _module_limits(problem: Problem, responses: dict, motions: dict) -> list[Limit]:
@@ -736,10 +779,12 @@ def _module_limits(problem: Problem, responses: dict, motions: dict) -> list[Lim
         for what, bound, unit in (("gap_error", gap_bound.get(name, 0.0), "m"), ("coil", coil, "A")):
             if bound <= 0:
                 continue
-            worst = int(np.argmax([abs(v) for _, v in per[what]]))
-            t, v = per[what][worst]
+            sizes = [abs(v) for _, v in per[what]]
+            worst = first_of_extreme(sizes)  # the first of mirror-image modules that tie to rounding
+            t, v = per[what][worst][0], max(sizes)
             kind = {"gap_error": "gap_error", "coil": "coil_current"}[what]
-            out.append(Limit.check(LimitKey(kind, name, module=worst + 1), abs(v), bound, "upper", unit, time=t, active=False))
+            limit = Limit.check(LimitKey(kind, name, module=worst + 1), abs(v), bound, "upper", unit, time=t, active=False)
+            out.append(replace(limit, plateau_from=_plateau_from(response, f"{what}_{worst + 1}", t, abs(v))))
     return out
 
 

@@ -24,7 +24,8 @@ from .field_units import SummaryUnits, value_at
 
 #: Sections of the page in order: (id, heading). Tests check that each is present.
 SECTIONS = (
-    ("summary", "Summary"),
+    ("answer", "The answer"),
+    ("summary", "Stages"),
     ("problem", "Problem"),
     ("slips", "Worksheet slips and corrections"),
     ("gains", "Gains: closed form against tuned"),
@@ -44,7 +45,10 @@ h1{font-size:1.6em;margin-bottom:.2em}h2{border-bottom:2px solid #ddd;padding-bo
 table{border-collapse:collapse;margin:.6em 0 1em;font-size:.92em}th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top}
 th{background:#f3f3f3}td.n,span.num{font-variant-numeric:tabular-nums;white-space:nowrap}
 .ok{color:#176b2c;font-weight:600}.failed,.error{color:#b00020;font-weight:600}.skipped{color:#777}
-.banner{padding:.6em 1em;border-radius:6px;margin:1em 0;font-weight:600}.banner.ok{background:#e6f4ea}.banner.failed{background:#fdecea}
+.banner{padding:.6em 1em;border-radius:6px;margin:1em 0;font-weight:600}
+.answer{display:grid;grid-template-columns:minmax(0,1fr) minmax(0,1fr);gap:0 1.5em}.answer table{font-size:.85em;margin:.2em 0 .6em}
+.answer h3{font-size:1em;margin:.4em 0 .1em}.answer ul{margin:.2em 0;padding-left:1.2em;font-size:.9em}
+nav{font-size:.85em}.banner.ok{background:#e6f4ea}.banner.failed{background:#fdecea}
 tr.violated td{background:#fdecea}tr.active td{background:#fff8e1}
 figure{margin:1em 0 2em}figure svg{max-width:100%;height:auto;display:block}figcaption{font-size:.9em;color:#444;margin-top:.3em}
 code{background:#f5f5f5;padding:0 .2em}.na{color:#999}
@@ -141,6 +145,19 @@ class Numbers:
         return f'<span data-path="{escape(path)}" data-text="1"{cls}>{escape(shown)}</span>'
 
 
+#: How many binding limits the first screen lists (the rest: the Constraints section).
+ANSWER_LIMITS = 10
+
+
+def _range_end(point: dict) -> str:
+    """One end of an assumption's range as the entry gives it: its value ("0 m"), or the factor on the value ("x0.5")."""
+    return escape(str(point["value"])) if point.get("value") not in (None, "") else f"x{point['factor']:g}"
+
+
+def _metric_name(metric: str | None) -> str:
+    return {"decay_rate": "car's decay rate", "worst_limit_margin": "worst limit's margin"}.get(metric or "", f"margin of {metric}")
+
+
 def _status_class(status: str) -> str:
     if status in ("ok", "optimal", "certified", "closed_form", "verified", "evaluated", "passed", "complete", "yes"):
         return "ok"
@@ -185,6 +202,23 @@ class _Page:
                          f'<figcaption>{escape(f["caption"])}</figcaption></figure>')
         return "".join(parts)
 
+    def _when(self, base: str, limit: dict) -> str:
+        """When a time limit's value is reached: its peak's time, and on a plateau the time it is first reached."""
+        if limit.get("time") is None:
+            return ""
+        at = self.n(f"{base}/time", 4, show="si")
+        if limit.get("plateau_from") is None:
+            return at
+        return f"{self.n(f'{base}/plateau_from', 3, show='si')} on (flat within 0.1 % to its peak at {at})"
+
+    def _car(self, capital: bool = False) -> str:
+        """The problem's car in words ("the worksheet's 12-module car", "the 32-magnet car on 4 levitation frames")."""
+        text = str(self.n.get("problem/car/description") or "the car")
+        return escape(text[0].upper() + text[1:] if capital else text)
+
+    def _magnet(self) -> str:
+        return escape(str(self.n.get("problem/car/magnet_word") or "magnet"))
+
     def stage_note(self, stage: str) -> str:
         st = self.s["stages"].get(stage)
         if not st:
@@ -193,15 +227,135 @@ class _Page:
         return f'<p>Stage <b>{escape(stage)}</b>: {self.n.text(f"stages/{stage}/status", css=True)}{msg}</p>'
 
     # ------------------------------------------------------------------ sections
-    def summary(self) -> str:
-        n, s = self.n, self.s
-        status = s["status"]
+    def _verdict(self) -> str:
+        status = self.s["status"]
         verdict = ("every design verified and certified" if status == "verified"
                    else "at least one design is not verified, not certified or unstable (exit code 1); the numbers below say which")
+        return f'<div class="banner {_status_class(status)}">Status: {self.n.text("status")}, exit code {self.n("exit_code")}: {escape(verdict)}</div>'
+
+    def answer(self) -> str:
+        """The first screen: the verdict, the chosen design's gains, its binding limits, the vehicle's checks and the
+        assumption that moves the verdicts most; each a block of :meth:`answer_blocks`, whose text the terminal prints too."""
+        blocks = self.answer_blocks()
+        html = []
+        for title, headers, rows, more in blocks[1:]:
+            body = _table(headers, rows) if headers else "<ul>" + "".join(f"<li>{r[0]}</li>" for r in rows) + "</ul>"
+            html.append(f"<div><h3>{escape(title)}</h3>{body}{f'<p>{more}</p>' if more else ''}</div>")
+        return self._verdict() + f"<p>{blocks[0][2][0][0]}</p>" + '<div class="answer">' + "".join(html) + "</div>"
+
+    def answer_blocks(self) -> list[tuple[str, list[str], list[list[str]], str]]:
+        """(title, table headers or [] for a list, rows of HTML cells, a note) of the first screen, in order."""
+        n = self.n
+        chosen = n.get("vehicle_choice/design")
+        blocks = [("design", [], [[("The design the study stands behind: <b>" + escape(chosen) + "</b> ("
+                                   + n.text("vehicle_choice/reason") + ")") if chosen else
+                                  "No design reached the vehicle stage: the stages below say why."]], "")]
+        blocks.append(self._answer_gains(chosen))
+        blocks.append(self._answer_binding(chosen) if chosen else None)
+        blocks.append(self._answer_vehicle(chosen))
+        blocks.append(self._answer_assumption())
+        return [b for b in blocks if b is not None]
+
+    def _answer_gains(self, chosen):
+        n = self.n
+        names = ("Ka", "Kv", "Ki", "Kf")
+        per_channel = n.get(f"vehicle/{chosen}/gains") if chosen else None
+        if isinstance(per_channel, dict) and per_channel and all(isinstance(g, dict) for g in per_channel.values()):
+            rows = [[escape(ch)] + [n(f"vehicle/{chosen}/gains/{ch}/{k}", 5) for k in names] for ch in per_channel]
+            where = f"{len(rows)} channel{'s' if len(rows) > 1 else ''}"
+        elif isinstance(per_channel, dict) and per_channel:  # one set of gains on every magnet (decentralized)
+            rows = [["every magnet's loop"] + [n(f"vehicle/{chosen}/gains/{k}", 5) for k in names]]
+            where = f"{len(rows)} channel{'s' if len(rows) > 1 else ''}"
+        else:
+            src = "tune" if chosen == "tuned" else "analytic"
+            if n.get(f"{src}/gains") is None:
+                return None
+            rows = [[src] + [n(f"{src}/gains/{k}", 5) for k in names]]
+            where = "one loop" if chosen else "the closed form; no design reached the vehicle stage"
+        return (f"Gains ({where})", ["channel", *names], rows, "")
+
+    def _answer_binding(self, chosen):
+        """The limits the chosen design holds at their bounds (the tuned one's active limits), value / bound."""
+        n = self.n
+        cons = n.get("tune/constraints") or []
+        if chosen != "tuned" or not cons:
+            return ("Binding limits", [], [["none: the design is the closed form, not tuned against the limits (see Constraints)"]], "")
+        active = [i for i, c in enumerate(cons) if c.get("active")]
+        shown = active[:ANSWER_LIMITS]
+        rows = [[escape(cons[i]["name"]), f"{n.limit(f'tune/constraints/{i}/value')} / {n.limit(f'tune/constraints/{i}/bound')}"]
+                for i in shown]
+        more = (f'and {len(active) - len(shown)} more: <a href="#constraints">Constraints</a>' if len(active) > len(shown) else "")
+        if not rows:
+            rows = [["none: no limit is at its bound", ""]]
+        return (f"Binding limits ({len(active)} of {len(cons)})", ["limit", "value / bound"], rows, more)
+
+    def _answer_vehicle(self, chosen):
+        n = self.n
+        b = f"vehicle/{chosen}"
+        v = n.get(b) if chosen else None
+        if not isinstance(v, dict):
+            return None
+        lines = []
+        st = v.get("stability") or {}
+        if isinstance(st, dict) and "stable" in st:
+            lines.append(f"stability: {n.text(f'{b}/stability/stable')}, spectral abscissa {n(f'{b}/stability/spectral_abscissa', 4)} "
+                         f"({n(f'{b}/states')} states, {n.text(f'{b}/form')})")
+        if v.get("certificate"):
+            lines.append(f"certificate: {n.text(f'{b}/certificate/status', css=True)}, decay rate {n(f'{b}/certificate/decay_rate', 4)}")
+        limits = v.get("limits") or []
+        if limits:
+            met = sum(1 for c in limits if c.get("satisfied"))
+            tight = min(range(len(limits)), key=lambda i: limits[i].get("margin_to_bound") if limits[i].get("margin_to_bound") is not None else math.inf)
+            lines.append(f"limits at every {self._magnet()}: {met} of {len(limits)} met; tightest {escape(limits[tight]['name'])} "
+                         f"{n.limit(f'{b}/limits/{tight}/value')} / {n.limit(f'{b}/limits/{tight}/bound')}")
+        runs = (v.get("nonlinear_vehicle") or {}).get("scenarios") or {}
+        if runs:
+            passed = [k for k, r in runs.items() if r.get("passed")]
+            lines.append(f"nonlinear car: {len(passed)} of {len(runs)} scenarios pass"
+                         + ("" if len(passed) == len(runs) else " (fails: " + ", ".join(escape(k) for k in runs if k not in passed) + ")"))
+        module = v.get("nonlinear") or {}
+        if module:
+            passed = [k for k, r in module.items() if r.get("passed")]
+            lines.append(f"one module on the nonlinear magnet: {len(passed)} of {len(module)} scenarios pass")
+        ride = (v.get("ride") or {}).get("module")
+        if ride:
+            lines.append(f"ride (module, ISO 2631-1): {n.text(f'{b}/ride/module/comfort/reaction')}")
+        return ("The vehicle", [], [[line] for line in lines], "")
+
+    def _answer_assumption(self):
+        n = self.n
+        entries = n.get("assumptions") or []
+        first = next((i for i, e in enumerate(entries) if (e.get("sensitivities") or {}).get("moves_measured_figures")), None)
+        if first is None:
+            return None
+        return ("Largest assumption sensitivity", [], [[self._assumption_effect(first)]],
+                '<a href="#assumptions">every assumption, ranked</a>')
+
+    def _assumption_effect(self, i: int) -> str:
+        """What one assumed value does over its range, in a sentence: the verdicts it flips, else the figure it moves most."""
+        n = self.n
+        entry = n.get(f"assumptions/{i}")
+        a, sens = f"assumptions/{i}", entry["sensitivities"]
+        points = sens.get("points") or []
+        head = f"<code>{escape(entry['key'])}</code>"
+        if sens.get("verdict_flips") or sens.get("turns_unstable"):
+            flips = sens.get("verdict_flips") or []
+            ends = ", ".join(f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/limits_violated')} limits fail"
+                             for j, p in enumerate(points) if p.get("limits_violated") is not None)
+            unstable = "; the car turns unstable at an end" if sens.get("turns_unstable") else ""
+            named = ", ".join(escape(f) for f in flips[:3]) + (f" and {len(flips) - 3} more" if len(flips) > 3 else "")
+            return (f"{head} flips {len(flips)} verdict{'s' if len(flips) != 1 else ''} over its range ({ends}{unstable})"
+                    + (f": {named}" if flips else ""))
+        metric = sens.get("influence_metric")
+        ends = ", ".join(f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/metrics/{metric}', 4)}" for j, p in enumerate(points))
+        return (f"{head} moves the {escape(_metric_name(metric))} most: {ends} "
+                f"(at the problem's value: {n(f'assumption_study/nominal/{metric}', 4)})")
+
+    def summary(self) -> str:
+        n, s = self.n, self.s
         rows = [[escape(name), n.text(f"stages/{name}/status", css=True), n(f"stages/{name}/seconds", 3), escape(st.get("message", ""))]
                 for name, st in s["stages"].items()]
-        return (f'<div class="banner {_status_class(status)}">Status: {n.text("status")}, exit code {n("exit_code")}: {escape(verdict)}</div>'
-                + _table(["stage", "status", "time", "message"], rows)
+        return (_table(["stage", "status", "time", "message"], rows)
                 + f"<p>Whole run: {n('seconds', 3)}.</p>")
 
     def problem(self) -> str:
@@ -232,6 +386,9 @@ class _Page:
 
     def slips(self) -> str:
         n = self.n
+        if not self.s["slips"]:
+            return (f"<p>Not shown: the worksheet's slips bear on the worksheet's own car and model, and this problem poses "
+                    f"{self._car()} in {escape(str(n.get('problem/mode')))} mode.</p>")
         rows = [[n(f"slips/{i}/slip"), escape(sl["worksheet"]), n.text(f"slips/{i}/corrected"),
                  escape(sl["correction"] or "-")] for i, sl in enumerate(self.s["slips"])]
         notes = "".join(f"<li>{escape(t)}</li>" for t in (n.get("analytic/notes") or []))
@@ -278,7 +435,7 @@ class _Page:
                          n(f"{b}/gains/Ki", 6), n(f"{b}/gains/Kf"), n(f"{b}/nominal/spectral_abscissa", 5),
                          n.text(f"{b}/status", css=True), escape(active)])
         return ("<h3>Modal channels (each its own NLP, verified at its own models)</h3><p>Each channel measures one rigid-body mode "
-                "through an orthonormal combination of the 12 gap sensors and drives it through the same combination of the coils; "
+                f"through an orthonormal combination of the {n('problem/car/magnets')} gap sensors and drives it through the same combination of the coils; "
                 "its loop is the module loop with the mode's mass factor.</p>"
                 + _table(["channel", "mass factor", "Ka", "Kv", "Ki", "Kf", "spectral abscissa", "tuning", "active limits"], rows))
 
@@ -291,7 +448,7 @@ class _Page:
         for i, c in enumerate(cons):
             base = f"tune/constraints/{i}"  # each row in its Limit's own unit: nothing is guessed from its name
             rows.append([escape(c["name"]), n.limit(f"{base}/value"), escape("<=" if c.get("sense") == "upper" else ">="),
-                         n.limit(f"{base}/bound"), n.limit(f"{base}/nlp_value"), n(f"{base}/model"),
+                         n.limit(f"{base}/bound"), self._when(base, c), n.limit(f"{base}/nlp_value"), n(f"{base}/model"),
                          n.text(f"{base}/active"), n.text(f"{base}/satisfied", css=True)])
             classes.append("violated" if not c.get("satisfied") else ("active" if c.get("active") else ""))
         objective = n.get("tune/objective_name") or ""
@@ -304,7 +461,7 @@ class _Page:
         return (self.stage_note("tune") + "<p>Each limit re-evaluated independently after the solve (exact responses over the full "
                 "horizons, Hamiltonian H-inf for Ms, refined Nyquist crossings for the margins) at every model of the set; the "
                 "worst model is shown. Active: the NLP holds the limit at its bound. Red rows are violated.</p>"
-                + _table(["limit", "value (worst model)", "", "bound", "NLP value", "model", "active", "satisfied"], rows, classes)
+                + _table(["limit", "value (worst model)", "", "bound", "at", "NLP value", "model", "active", "satisfied"], rows, classes)
                 + "<h3>Solver</h3>" + _pairs(solver))
 
     def robustness(self) -> str:
@@ -354,7 +511,7 @@ class _Page:
         return next((f"vehicle/{d}" for d, v in designs.items() if isinstance(v, dict) and v.get("certificate")), None)
 
     def _vehicle_decay_origin(self) -> str:
-        """What sets the car's certified decay rate, whether the controller acts on it, and its roll-damping sensitivity."""
+        """What sets the car's certified decay rate, whether the controller acts on it, and what holds and damps it."""
         n = self.n
         b = self._judged_vehicle()
         if b is None or not isinstance(n.get(f"{b}/certificate/decay_rate_origin"), dict):
@@ -365,56 +522,59 @@ class _Page:
                                             f"({n(f'{o}/eigenvalue/im', 4, show='Hz')})"),
                 ("its motion", f"{n(f'{o}/dominant_share', 6)} of its kinetic energy in {n.text(f'{o}/dominant_mode')}"),
                 ("does the controller act on it", n.text(f"{o}/controller_acts_on_it", css=False)),
+                ("what holds it", ", ".join(f"{escape(k)} {n(f'{o}/held_by/{k}', 3)}" for k in n.get(f"{o}/held_by") or {})),
+                ("what damps it", ", ".join(f"{escape(k)} {n(f'{o}/damped_by/{k}', 3)}" for k in n.get(f"{o}/damped_by") or {})),
                 ("why", n.text(f"{o}/why"))]
-        points = n.get(f"{o}/roll_damping_sensitivity/points") or []
-        prow = [[n(f"{o}/roll_damping_sensitivity/points/{i}/roll_damping", 4),
-                 n(f"{o}/roll_damping_sensitivity/points/{i}/decay_rate", 4),
-                 n.text(f"{o}/roll_damping_sensitivity/points/{i}/slowest_mode"),
-                 n(f"{o}/roll_damping_sensitivity/points/{i}/slowest_share", 5)] for i in range(len(points))]
-        return (f"<h3>On the 12-module car ({escape(b.split('/', 1)[1])} design): what sets the certified decay rate</h3>"
-                + _pairs(rows)
-                + f"<p>How it moves with the assumed <code>vehicle.roll_damping</code> (the problem's: "
-                  f"{n(f'{o}/roll_damping', 4)}): {n.text(f'{o}/roll_damping_sensitivity/what')}. A negative rate is "
-                  "an unstable car.</p>"
-                + _table(["vehicle.roll_damping", "decay rate -max Re", "slowest mode", "its energy share"], prow))
+        return (f"<h3>On {self._car()}, {escape(str(n.get(f'{b}/form') or ''))} ({escape(b.split('/', 1)[1])} design): "
+                "what sets the certified decay rate</h3>" + _pairs(rows)
+                + "<p>Shares of the mode's passive elastic energy and dissipation, read from its eigenvector. How the rate moves "
+                  'with each assumed value: <a href="#assumptions">the assumptions, ranked</a>.</p>')
 
     def _assumptions(self) -> str:
-        """The two assumed numbers that carry verdicts without a published source, and the verdicts that depend on them."""
+        """Every assumed value, what rests on it, and how far each verdict moves over its range, ranked by influence."""
         n = self.n
-        rows = []
-        ramp = n.get("problem/limits/superconductor_ramp_rate")
-        if isinstance(ramp, (int, float)) and ramp > 0:
-            names = [c.get("name", "") for c in (n.get("tune/constraints") or []) if "superconductor ramp rate" in c.get("name", "")]
-            active = [c.get("name", "") for c in (n.get("tune/constraints") or [])
-                      if "superconductor ramp rate" in c.get("name", "") and c.get("active")]
-            depends = (f"the tuner's {len(names)} superconductor ramp-rate limits; active (binding) at the optimum: "
-                       + (", ".join(escape(a) for a in active) if active else "none")
-                       + ". An active limit sets the tuned gains, hence every verdict of the tuned design"
-                       + " and the export's ramp-rate limits")
-            rows.append([f"<code>limits.superconductor_ramp_rate</code> = {n('problem/limits/superconductor_ramp_rate')}",
-                         "unsourced assumption (no published ramp rate of a superconducting levitation, MRI or SMES magnet "
-                         "found for it)", depends])
-        b = self._judged_vehicle()
-        o = f"{b}/certificate/decay_rate_origin" if b else None
-        if o and isinstance(n.get(o), dict):
-            points = n.get(f"{o}/roll_damping_sensitivity/points") or []
-            unstable = [i for i, p in enumerate(points) if isinstance(p, dict) and p.get("decay_rate", 1.0) <= 0]
-            depends = ("the car's certified decay rate (set by the roll pair, roughly proportional to it: see above)"
-                       + ("; the car's stability itself: unstable at vehicle.roll_damping = "
-                          + ", ".join(n(f"{o}/roll_damping_sensitivity/points/{i}/roll_damping", 4) for i in unstable)
-                          if unstable else "")
-                       + "; the roll and sway responses of the lateral gust")
-            rows.append([f"<code>vehicle.roll_damping</code> = {n(f'{o}/roll_damping', 4)}",
-                         "unsourced assumption (no published eddy-current damping of EMS magnets across their rails found "
-                         "for it)", depends])
-        for entry in n.get("problem/assumed") or []:
-            value = ", ".join(map(str, entry["value"])) if isinstance(entry["value"], list) else str(entry["value"])
-            rows.append([f"<code>{escape(entry['key'])}</code> = {escape(value)}", f"assumed: {escape(entry['why'])}",
-                         escape(entry["verdicts"])])
-        if not rows:
+        entries = n.get("assumptions") or []
+        if not entries:
             return ""
-        return ("<h3>Assumptions shown as assumptions</h3><p>Numbers that carry verdicts and have no published source; "
-                "the verdicts listed move with them.</p>" + _table(["assumed value", "source", "verdicts that depend on it"], rows))
+        study = n.get("assumption_study") or {}
+        rows = []
+        for i, entry in enumerate(entries):
+            a = f"assumptions/{i}"
+            value = ", ".join(map(str, entry["value"])) if isinstance(entry["value"], list) else str(entry["value"])
+            sens = entry.get("sensitivities")
+            cells = [f"<code>{escape(entry['key'])}</code> = {escape(value)}", escape(entry["why"])]
+            if not sens or sens.get("failure"):
+                why = escape(sens["failure"]) if sens and sens.get("failure") else "not measured (the vehicle stage did not run)"
+                cells += [f'<span class="na">{why}</span>', "", "", ""]
+            else:
+                points = sens.get("points") or []
+                decay = ", ".join(f"{_range_end(p)}: " + (escape(p["failure"]) if p.get("failure") else
+                                                          n(f"{a}/sensitivities/points/{j}/metrics/decay_rate", 4))
+                                  for j, p in enumerate(points))
+                worst = ", ".join(f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/metrics/worst_limit_margin', 3)}"
+                                  f" ({n(f'{a}/sensitivities/points/{j}/limits_violated')} failing)"
+                                  for j, p in enumerate(points) if not p.get("failure"))
+                if not sens.get("moves_measured_figures"):
+                    effect = "moves none of the measured figures"
+                elif sens.get("verdict_flips") or sens.get("turns_unstable"):
+                    effect = self._assumption_effect(i).split("</code> ", 1)[1]
+                else:
+                    effect = (f"{n(f'{a}/sensitivities/largest_change', 3)} "
+                              f"({escape(_metric_name(sens.get('influence_metric')))})")
+                cells += [decay, worst, n(f"{a}/sensitivities/log_derivative/decay_rate", 3), effect]
+            cells.append(escape(entry["verdicts"]))
+            rows.append(cells)
+        what = (f"<p>Each assumed value moved over its range (the entry's <code>low</code> and <code>high</code>, else x0.5 and "
+                f"x2), every other key as given, the {escape(str(study.get('design', 'chosen')))} design's gains held: the car's "
+                "decay rate -max Re(lambda) of its certified loop (negative: the car is unstable there), the worst relative margin "
+                "of any limit of the pure check (negative: violated), and d(decay rate)/d(ln value) by a central difference over "
+                "+-1 %. Ranked by influence: a limit whose verdict flips (or a car that turns unstable) first, then the "
+                "largest change over the range, relative for the decay rate, absolute for a margin. Not measured per "
+                f"point: {escape(str(study.get('not_measured', '')))}.</p>") if study else ""
+        return ('<h3 id="assumptions">Assumptions, and what rests on each (ranked by influence)</h3>'
+                "<p>Numbers that carry verdicts and have no published source.</p>" + what
+                + _table(["assumed value", "why", "decay rate over the range", "worst limit margin over the range",
+                          "d rate / d ln value", "what it does", "verdicts that rest on it"], rows))
 
     def _certificate_of(self, b: str, title: str, heading: str) -> str:
         """One loop's certificate: decay rate with its exact verification, H-inf bounds, the robust and the largest box."""
@@ -524,12 +684,12 @@ class _Page:
                           "Wk-weighted", "comfort (ISO 2631-1)"], rows))
 
     def _nonlinear_vehicle(self, b: str, v: dict) -> str:
-        """The 12 modules on the nonlinear magnets: every vehicle scenario, and the agreement with the linear loop."""
+        """The car on the nonlinear magnets: every vehicle scenario, and the agreement with the linear loop."""
         n = self.n
         nv = v.get("nonlinear_vehicle") or {}
         runs = nv.get("scenarios") or {}
         if nv.get("skipped"):
-            return f"<h4>The 12 modules on the nonlinear magnets</h4><p>Not run: {self.n.text(f'{b}/nonlinear_vehicle/skipped')}.</p>"
+            return f"<h4>{self._car(True)} on the nonlinear magnets</h4><p>Not run: {self.n.text(f'{b}/nonlinear_vehicle/skipped')}.</p>"
         if not runs:
             return ""
         rows = []
@@ -543,7 +703,7 @@ class _Page:
             c = f"{b}/nonlinear_vehicle/small_signal/scenarios/{scen}"
             agreement.append(f"{escape(scen)} x {n(f'{c}/scale')}: gap {n(f'{c}/gap_error', 2)}, coil {n(f'{c}/coil', 2)}")
         s = f"{b}/nonlinear_vehicle/small_signal"
-        return ("<h4>The 12 modules on the nonlinear magnets (coupled rigid body, K I^2/z^2 at each module, coils clipped)</h4>"
+        return (f"<h4>{self._car(True)} on the nonlinear magnets (coupled rigid body, K I^2/z^2 at each {self._magnet()}, coils clipped)</h4>"
                 + _table(["scenario", "smallest gap (worst module)", "peak |gap error|", "peak control coil", "saturated", "passed",
                           "failure"], rows)
                 + (f"<p>Agreement with the linear coupled loop on small inputs ({n.text(f'{s}/measure')}; tolerance "
@@ -580,8 +740,8 @@ class _Page:
                 row("worst control coil, any scenario", worst("A")),
                 row("RMS gap error, heave in unison at speed", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/rms_gap_error")),
                 row("Wk-weighted RMS acceleration", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/weighted_rms_acceleration"))]
-        return ("<h3>Controller structures side by side on the vehicle</h3><p>Decentralized: the worksheet's 12 identical module "
-                "loops. Modal: one loop per actuated rigid-body mode, allocated back to the modules. Each column is the full "
+        return ("<h3>Controller structures side by side on the vehicle</h3><p>Decentralized: one loop per magnet, "
+                f"{n('problem/car/magnets')} of them. Modal: one loop per actuated rigid-body mode, allocated back to the modules. Each column is the full "
                 "coupled loop (the decentralized one on its quotient by the force-free integrators).</p>" + _table(head, rows))
 
     def _vehicle_modes(self, b: str, v: dict) -> str:
@@ -634,7 +794,7 @@ class _Page:
         rows, classes = [], []
         for i, c in enumerate(limits):
             rows.append([escape(c["name"]), n.limit(f"{b}/limits/{i}/value"), n.limit(f"{b}/limits/{i}/bound"),
-                         n(f"{b}/limits/{i}/time", 4), n.text(f"{b}/limits/{i}/satisfied", css=True),
+                         self._when(f"{b}/limits/{i}", c), n.text(f"{b}/limits/{i}/satisfied", css=True),
                          n.text(f"{b}/limits/{i}/delay_model")])
             classes.append("" if c.get("satisfied") else "violated")
         per = []
@@ -644,9 +804,14 @@ class _Page:
                 gaps = ", ".join(n(f"{b}/motions/{scen}/per_module/gap_error/{i}/peak") for i in range(len(pm["gap_error"])))
                 coils = ", ".join(n(f"{b}/motions/{scen}/per_module/coil/{i}/peak") for i in range(len(pm["coil"])))
                 per.append([escape(scen), gaps, coils])
-        return ("<h4>Limits at every module (worst module shown; value <= bound, no tolerance)</h4>"
+        step = f"{b}/motions/step_passing/on_the_problems_delay_model"
+        before = ", ".join(f"{escape(r['name'])} {n.limit(f'{step}/{i}/value')}" for i, r in enumerate(n.get(step) or []))
+        return (f"<h4>Limits at every {self._magnet()} (worst {self._magnet()} shown; value <= bound, no tolerance)</h4>"
                 + _table(["limit", "value", "bound", "at", "satisfied", "delay model"], rows, classes)
-                + ("<h4>Peaks per module 1..12</h4>" + _table(["scenario", "|gap error|", "|control coil|"], per) if per else ""))
+                + (f"<p>The passing step on the problem's own delay model "
+                   f"({escape(str((n.get(step) or [{}])[0].get('delay_model', '')))}), before its refinement to the exact "
+                   f"delay: {before}.</p>" if before else "")
+                + (f"<h4>Peaks per {self._magnet()} 1..{n.get('problem/car/magnets')}</h4>" + _table(["scenario", "|gap error|", "|control coil|"], per) if per else ""))
 
     def sweep(self) -> str:
         n = self.n
@@ -715,7 +880,7 @@ class _Page:
                 + _pairs(proofs) + (f"<h3>Notes</h3><ul>{notes}</ul>" if notes else "") + self.figures("export"))
 
     def _export_car(self) -> str:
-        """The exported law on the 12-module car: every physical scenario, linear and nonlinear, worst module."""
+        """The exported law on the car: every physical scenario, linear and nonlinear, worst magnet."""
         n = self.n
         car = n.get("export/car/scenarios")
         if not car:
@@ -738,8 +903,8 @@ class _Page:
                 rows.append([escape(scen), escape(model), f"{n(f'{b}/peak_coil_current/{worst}')} (module {worst + 1})",
                              n.text(f"{b}/saturated"), f"{n(f'{b}/peak_gap_error/{g}')} (module {g + 1})",
                              f"{n(f'{b}/peak_sc_ramp_rate/{r}')} (module {r + 1})", smallest or '<span class="na">-</span>'])
-        return ("<h3>The exported law on the 12-module car</h3>"
-                f"<p>The physical scenarios on the linear sampled-data car and on the 12 nonlinear magnets, the law in the loop "
+        return (f"<h3>The exported law on {self._car()}</h3>"
+                f"<p>The physical scenarios on the linear sampled-data car and on its {n.get('problem/car/magnets')} nonlinear magnets, the law in the loop "
                 f"(delay: {escape(n.get('export/car/delay_model') or '')}). Worst module of each; every module's peaks are in "
                 "summary.json (export/car), and the per-module limits (rows \"car (...)\") are in the verdict.</p>"
                 + _table(["scenario", "car", "peak coil current", "saturated", "peak gap error", "peak SC ramp rate", "smallest air gap"], rows))
@@ -777,13 +942,41 @@ class _Page:
                 + "<p>Figures: " + ", ".join(f"<code>{escape(x)}</code>" for x in names if x) + "</p>")
 
 
+def _plain(html: str) -> str:
+    """The text of an HTML fragment (tags dropped, entities read)."""
+    from html import unescape
+
+    return unescape(re.sub(r"<[^>]+>", "", html)).strip()
+
+
+def answer_text(summary: dict) -> str:
+    """The report's first screen as terminal lines (``run``'s closing summary): the same blocks, in display units."""
+    page = _Page(summary, Path("."))
+    blocks = page.answer_blocks()
+    lines = [_plain(page._verdict()), _plain(blocks[0][2][0][0])]
+    for title, headers, rows, more in blocks[1:]:
+        lines.append(f"{title}:")
+        if headers:
+            cells = [[_plain(c) for c in row] for row in rows]
+            widths = [max(len(h), *(len(r[i]) for r in cells if i < len(r))) for i, h in enumerate(headers)]
+            lines.append("  " + "  ".join(h.ljust(w) for h, w in zip(headers, widths)).rstrip())
+            lines += ["  " + "  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in cells]
+        else:
+            lines += [f"  {_plain(row[0])}" for row in rows]
+        if more:
+            lines.append(f"  ({_plain(more)} in the report)")
+    return "\n".join(lines)
+
+
 def render(summary: dict, out_dir: Path) -> str:
     """The whole page as a string; figures are read from ``out_dir`` (SVG inlined)."""
     page = _Page(summary, Path(out_dir))
     p = summary["problem"]
+    # The worksheet's slips bear on its own car only: another car's page has no such section (summary.json: slips = []).
+    sections = [(sid, title) for sid, title in SECTIONS if sid != "slips" or summary.get("slips")]
     body = [f"<h1>maglev-opt: {escape(p['name'])}</h1><p>{escape(p.get('title') or '')}</p>",
-            "<nav>" + " | ".join(f'<a href="#{sid}">{escape(title)}</a>' for sid, title in SECTIONS) + "</nav>"]
-    for sid, title in SECTIONS:
+            "<nav>" + " | ".join(f'<a href="#{sid}">{escape(title)}</a>' for sid, title in sections) + "</nav>"]
+    for sid, title in sections:
         body.append(f'<section id="{sid}"><h2>{escape(title)}</h2>{getattr(page, sid)()}</section>')
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<title>maglev-opt report: {escape(p['name'])}</title><style>{STYLE}</style></head><body>"
@@ -802,4 +995,4 @@ def write_report(result: RunResult, out_dir: Path) -> Path:
     return path
 
 
-__all__ = ["SECTIONS", "Numbers", "render", "write_report"]
+__all__ = ["SECTIONS", "Numbers", "answer_text", "render", "write_report"]

@@ -124,9 +124,44 @@ def terminal_event(sol) -> tuple[bool, bool, float, np.ndarray]:
     return crashed, dropped, float(sol.t_events[which][0]), sol.y_events[which][0]
 
 
+#: A state that grew by this factor between the last sample and the solver's last evaluation ran away.
+RUNAWAY = 1e3
+
+
+def _diagnosis(failure: str, t: np.ndarray, X: np.ndarray, finite: np.ndarray, t_last: float, x_last, names) -> str:
+    """The failure in the run's own terms: which state left every finite range, or ran away, and when; else that the
+    integrator stalled with every state near its last sample. The integrator's own words follow in parentheses."""
+    def name(i):
+        return names[i] if names else f"state {i}"
+
+    if not finite.all():
+        first = int(np.argmin(finite))
+        bad = [name(i) for i in np.flatnonzero(~np.isfinite(X[first]))]
+        shown = ", ".join(bad[:4]) + (f" and {len(bad) - 4} more" if len(bad) > 4 else "")
+        return (f"{shown} left every finite range after t = {t[first - 1] if first else 0.0:.6g} s (the last finite sample; "
+                f"the integrator: {failure})")
+    if x_last is None or not len(X):
+        return failure
+    x_last = np.asarray(x_last, dtype=float)
+    if not np.all(np.isfinite(x_last)):
+        bad = [name(i) for i in np.flatnonzero(~np.isfinite(x_last))]
+        return f"{', '.join(bad[:4])} left every finite range by t = {t_last:.6g} s (the integrator: {failure})"
+    before = X[-1]
+    history = np.abs(X).max(axis=0)  # each state's own size over the samples (its units differ from the others')
+    if not np.any(history > 0):
+        return f"the integrator stalled at t = {t_last:.6g} s, before its first sample after the start ({failure})"
+    growth = np.where(history > 0, np.abs(x_last - before) / np.where(history > 0, history, 1.0), 0.0)
+    i = int(np.argmax(growth))
+    if growth[i] >= RUNAWAY:
+        return (f"{name(i)} ran away: {x_last[i]:.3g} at t = {t_last:.6g} s, from {before[i]:.3g} at t = {t[-1]:.6g} s "
+                f"(the integrator: {failure})")
+    return (f"the integrator stalled at t = {t_last:.6g} s, every state within {RUNAWAY:g} times the largest it had been "
+            f"({failure})")
+
+
 def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.ndarray, nominal_gap: float, *, samples: int = 2000,
               max_step: float = 0.02, rtol: float = 1e-7, atol: float = 1e-10, max_calls: int = 200_000,
-              method: str = "LSODA") -> Trajectory:
+              method: str = "LSODA", state_names: tuple[str, ...] | None = None) -> Trajectory:
     """Integrate X' = rhs(X, u(t)) from ``x0`` through the input ``segments`` (see the module docstring).
 
     Parameters
@@ -143,6 +178,9 @@ def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.nda
         solve_ivp's settings; ``method`` a stiff-capable one (it gets ``jac``), :data:`FALLBACK` after it.
     max_calls
         Budget of right-hand-side evaluations (:class:`Budget`).
+    state_names
+        The states' names, for the failure's words: a run whose state ran out of every finite range says which, and
+        after when, before the integrator's own message.
     """
     segments = tuple(segments)
     horizon = segments[-1].t1
@@ -150,8 +188,11 @@ def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.nda
     budget = Budget(max_calls)
     current = [segments[0]]  # the segment being integrated: its inputs are exact there (no interpolation per call)
 
+    last_state = [None]  # the state of the latest evaluation: where a failing solver had got to
+
     def f(t, X):
         budget(t)
+        last_state[0] = X
         return rhs(X, current[0].at(t))
 
     def df(t, X):
@@ -215,5 +256,7 @@ def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.nda
         X = sol.y[:, -1]
     t, Xa, segs = np.concatenate(ts), np.vstack(Xs), np.concatenate(seg_of)
     finite = np.all(np.isfinite(Xa), axis=1)
+    if failure:
+        failure = _diagnosis(failure, t, Xa, finite, budget.t, last_state[0], state_names)
     on_event = on_event and bool(finite[-1])
     return Trajectory(t[finite], Xa[finite], segs[finite], segments, crashed, dropped, failure, on_event, budget.calls)

@@ -49,6 +49,30 @@ class ModalBlock:
     passive_damping: np.ndarray
     passive_rail: np.ndarray  # (len(dofs), r): the spring's pull toward the rail, per unit rail displacement on each combination
     magnets: np.ndarray  # (r, 2): [Kz, KIc] of each combination (exact for identical magnets)
+    motions: tuple[str, ...] = ()  # each coordinate's mode name ("heave", "f1_heave"), in ``dofs`` order
+
+
+def motions_name(motions) -> str:
+    """A block's motions as read: "heave and pitch"; on frames "heave and pitch of the body and of frames f1, f2, f3, f4"
+    when every carrier moves alike, else the list, commas and a last "and"."""
+    motions = list(motions)
+
+    def listed(items):
+        return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+    by_carrier: dict = {}
+    for m in motions:
+        carrier, _, what = m.rpartition("_")
+        by_carrier.setdefault(carrier, []).append(what)
+    kinds = {tuple(v) for v in by_carrier.values()}
+    if len(kinds) == 1:
+        what = listed(list(next(iter(kinds))))
+        frames = [c for c in by_carrier if c]
+        if not frames:
+            return what
+        body = "the body and of " if "" in by_carrier else ""
+        return f"{what} of {body}frame{'s' if len(frames) > 1 else ''} {listed(frames)}"
+    return listed(motions)
 
 
 @dataclass(frozen=True)
@@ -204,8 +228,9 @@ def decompose_modes(body: VehicleBody, loop_mass: float, loop_stiffness: float) 
         # weighted mean, which leaves the cross terms between combinations out (the coupled check holds them).
         magnets = (np.tile(body.magnets[0], (r, 1)) if identical else
                    np.column_stack([np.sum(basis**2 * body.magnets[:, [0]], axis=0), np.sum(basis**2 * body.magnets[:, [1]], axis=0)]))
-        block = ModalBlock(dofs, " and ".join(body.layout.mode_name(k) for k in dofs), basis, basis.T @ Jb, body.mass_matrix[sub],
-                           body.passive_stiffness[sub], body.passive_damping[sub], body.passive_rail[idx] @ basis, magnets)
+        motions = tuple(body.layout.mode_name(k) for k in dofs)
+        block = ModalBlock(dofs, motions_name(motions), basis, basis.T @ Jb, body.mass_matrix[sub], body.passive_stiffness[sub],
+                           body.passive_damping[sub], body.passive_rail[idx] @ basis, magnets, motions)
         blocks.append(block)
         actuated = [k for k in dofs if JJ[k, k] > 1e-18 * sv[0] ** 2]
         for k in actuated:

@@ -153,7 +153,7 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
         return z0 + u[1] - X[0]
 
     run = integrate(rhs, jac, gap, linear_segments(scenario.times, scenario.values), np.zeros(Ac.shape[0]), z0, samples=samples,
-                    max_step=max_step, max_calls=max_calls, method=method)
+                    max_step=max_step, max_calls=max_calls, method=method, state_names=tuple(structure.state_names))
     run, signals = run.signals(solve_acceleration)
     t = run.t
     gaps, coils = np.empty(len(t)), np.empty(len(t))

@@ -378,7 +378,8 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
         return z0 + u[nL:] - model.J @ X[:nd]
 
     run = integrate(model.rhs, lambda X, u: model.jacobians(X, u)[0], gaps, input_segments(scenario, n), np.zeros(model.n_states), z0,
-                    samples=samples, max_step=max_step, rtol=rtol, atol=atol, max_calls=max_calls, method=method)
+                    samples=samples, max_step=max_step, rtol=rtol, atol=atol, max_calls=max_calls, method=method,
+                    state_names=model.state_names)
     run, signals = run.signals(model.signals)
     t = run.t
     gap, coil, sc = (np.array([s[k] for s in signals]).reshape(len(t), n) for k in ("gap", "coil", "sc"))

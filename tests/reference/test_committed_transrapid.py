@@ -108,3 +108,34 @@ def test_a_stable_car_names_no_unstable_mode(committed):
             assert stability["spectral_abscissa"] >= 0 and stability["unstable_modes"] == alone, name
     judged = summary["vehicle"][summary["vehicle_choice"]["design"]]["stability"]
     assert judged["stable"] and judged["mode_loops_unstable_alone"]["modes"], "the case this guards: a stable car, a lone mode loop unstable"
+
+
+def test_the_air_springs_set_the_slowest_mode_not_the_roll_damping(committed):
+    """The car's slowest pair is the body's sway and roll on its air springs (the body carries no magnets): the report
+    names them, from the mode's own eigenvector, and never the worksheet car's roll damping."""
+    summary, html = committed
+    design = summary["vehicle_choice"]["design"]
+    origin = summary["vehicle"][design]["certificate"]["decay_rate_origin"]
+    assert origin["held_by"]["the air springs"] > 0.99 and origin["damped_by"]["the air springs' dampers"] > 0.99
+    assert "held by the air springs" in origin["why"] and "roll damping" not in origin["why"]
+    assert "held by the air springs" in html
+
+
+def test_the_sensitivity_ranks_the_air_springs_above_the_roll_damping(committed):
+    """Every assumed value carries its sensitivities, ranked by influence; the air springs' height and dampers move the
+    decay rate, the roll damping does not (its entry reads ~1e-10), and the decay rate at spring_height = 0 m is the
+    independent rebuild's 0.311 1/s (issue #31)."""
+    summary, html = committed
+    entries = summary["assumptions"]
+    assert len(entries) == len(summary["problem"]["assumed"]) and all(e["sensitivities"] for e in entries)
+    rank = {e["key"]: i for i, e in enumerate(entries)}
+    for key in ("vehicle.frames.spring_height", "vehicle.frames.lateral_damping", "vehicle.frames.vertical_damping"):
+        assert rank[key] < rank["vehicle.roll_damping"], key
+    influences = [e["sensitivities"]["influence"] for e in entries if e["sensitivities"]["influence"] is not None]
+    assert influences == sorted(influences, reverse=True)
+    height = next(e for e in entries if e["key"] == "vehicle.frames.spring_height")["sensitivities"]
+    low = next(p for p in height["points"] if p["value"] == "0 m")
+    assert low["metrics"]["decay_rate"] == pytest.approx(0.311, abs=1e-3)
+    roll = next(e for e in entries if e["key"] == "vehicle.roll_damping")["sensitivities"]
+    assert abs(roll["log_derivative"]["decay_rate"]) < 1e-6
+    assert 'id="assumptions"' in html and "<code>vehicle.frames.spring_height</code>" in html

@@ -178,3 +178,15 @@ def test_no_row_of_the_map_is_hidden_behind_an_earlier_one():
             if len(theirs) == len(mine) and all(t in ("*", m) for t, m in zip(theirs, mine)):
                 hidden.append(f"{row.pattern} (behind {earlier.pattern})")
     assert not hidden, hidden
+
+
+@pytest.mark.parametrize("name", RESULTS)
+def test_a_stable_car_lists_no_unstable_mode_anywhere(name):
+    """Every committed vehicle result: unstable_modes is empty wherever stable is true (issue #31)."""
+    path = ROOT / "results" / name / "summary.json"
+    if not path.exists():
+        pytest.skip(f"no {path}")
+    for design, v in json.loads(path.read_text()).get("vehicle", {}).items():
+        stability = v.get("stability") if isinstance(v, dict) else None
+        if isinstance(stability, dict) and stability.get("stable"):
+            assert stability.get("unstable_modes", []) == [], design

@@ -68,7 +68,7 @@ def test_modal_loop_is_the_union_of_its_block_loops_and_has_no_marginal_mode(pro
                            channel_names=tuple(c.name for c in channels))
     dec = decompose_modes(body, model.plant.mass, model.plant.stiffness)
     by_name = dict(zip((c.name for c in channels), gains))
-    parts = [dec.block_loop(model.structure, [by_name[b.name.split(" and ")[0]]], list(model.loop_parameters), b).poles for b in dec.blocks]
+    parts = [dec.block_loop(model.structure, [by_name[b.motions[0]]], list(model.loop_parameters), b).poles for b in dec.blocks]
     union = np.concatenate(parts)
     full_eig = np.linalg.eigvals(full.A)
     assert len(union) == len(full_eig) == 2 * len(DOF_NAMES) + 4 * (model.structure.n_states - 2)

@@ -1,5 +1,6 @@
 """The module on the nonlinear magnet: agrees with the exact linear response for small inputs, flags saturation and crashes."""
 
+import numpy as np
 import pytest
 
 from maglev_opt.analysis.responses import Scenario, simulate, worksheet_scenarios
@@ -69,3 +70,28 @@ def test_descent_and_combined_pass(setup, name):
     lin = simulate(model.closed_loop(gains), scenario)
     assert nl.passed
     assert nl.peak_gap_error == pytest.approx(abs(lin.peak("gap_error")[1]), rel=0.05)
+
+
+def test_a_run_that_diverges_says_which_state_ran_away_and_when():
+    """x' = x^2 from x = 1 blows up at t = 1: the failure names x and the time, not only the integrator's words."""
+    from maglev_opt.vehicle._integrate import integrate, linear_segments
+
+    def rhs(X, u):
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.array([X[0] ** 2, 0.0])
+
+    segments = linear_segments([0.0, 0.5, 2.0], np.zeros((3, 1)))
+    run = integrate(rhs, lambda X, u: np.array([[2 * X[0], 0.0], [0.0, 0.0]]), lambda X, u: 0.05, segments,
+                    np.array([1.0, 0.0]), 0.05, state_names=("x", "v"), max_calls=20_000)
+    assert run.failure.startswith("x ran away: ") and "at t = 0.99" in run.failure and "from 2 at t = 0.5 s" in run.failure
+    assert "(the integrator: " in run.failure
+
+
+def test_a_state_that_is_no_longer_finite_is_named():
+    from maglev_opt.vehicle._integrate import _diagnosis
+
+    t = np.array([0.0, 0.1, 0.2])
+    X = np.array([[0.0, 1.0], [0.5, 2.0], [np.inf, 3.0]])
+    text = _diagnosis("Radau: All components of the initial state y0 must be finite.", t, X, np.all(np.isfinite(X), axis=1),
+                      0.2, None, ("gap_error", "coil"))
+    assert text.startswith("gap_error left every finite range after t = 0.1 s") and "Radau" in text
