@@ -14,11 +14,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# Exit 1 is a design failure (not verified, not certified): the report is written and says which, so
-# `make run` reports it and succeeds; bad input (exit 2) or a crash fails the target.
+# Into runs/ (ignored by git): following the README leaves the committed references alone; `make results` alone
+# rewrites them. Exit 1 is a design failure (not verified, not certified): the report is written and says which,
+# so `make run` reports it and succeeds; bad input (exit 2) or a crash fails the target.
+RUN_OUT ?= runs/worksheet
 run: $(STAMP)
-	$(BIN)/maglev-opt run problems/worksheet.toml --out results/worksheet || { rc=$$?; [ $$rc -eq 1 ] && \
-	  echo "make run: a design failed its checks (exit 1); see results/worksheet/report.html"; [ $$rc -eq 1 ]; }
+	$(BIN)/maglev-opt run problems/worksheet.toml --out $(RUN_OUT) || { rc=$$?; [ $$rc -eq 1 ] && \
+	  echo "make run: a design failed its checks (exit 1); see $(RUN_OUT)/report.html"; [ $$rc -eq 1 ]; }
 
 # One pytest worker per core (pytest-xdist); a file's tests stay on one worker, so its module fixtures
 # (one fast `run` shared by the report tests) run once. TEST_WORKERS=0 runs them in this process.
@@ -50,4 +52,4 @@ results: $(STAMP)
 	  --out results/worksheet_4khz || [ $$? -eq 1 ]
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache runs site
