@@ -149,14 +149,14 @@ def _diagnosis(failure: str, t: np.ndarray, X: np.ndarray, finite: np.ndarray, t
     before = X[-1]
     history = np.abs(X).max(axis=0)  # each state's own size over the samples (its units differ from the others')
     if not np.any(history > 0):
-        return f"the integrator stalled at t = {t_last:.6g} s, before its first sample after the start ({failure})"
+        return f"{failure}; no sample after the start to tell which state ran away"
     growth = np.where(history > 0, np.abs(x_last - before) / np.where(history > 0, history, 1.0), 0.0)
     i = int(np.argmax(growth))
     if growth[i] >= RUNAWAY:
         return (f"{name(i)} ran away: {x_last[i]:.3g} at t = {t_last:.6g} s, from {before[i]:.3g} at t = {t[-1]:.6g} s "
                 f"(the integrator: {failure})")
-    return (f"the integrator stalled at t = {t_last:.6g} s, every state within {RUNAWAY:g} times the largest it had been "
-            f"({failure})")
+    # No state ran away: the integrator's own words say most, and the states' sizes say what did not happen.
+    return f"{failure}; every state finite and within {RUNAWAY:g} times the largest it had been"
 
 
 def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.ndarray, nominal_gap: float, *, samples: int = 2000,

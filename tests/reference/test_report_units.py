@@ -147,8 +147,9 @@ def test_a_renamed_key_fails_the_check(rendered):
     stability = renamed["vehicle"]["tuned"]["stability"]
     stability["spectral_abscissa_renamed"] = stability.pop("spectral_abscissa")
     problems = unit_problems(renamed, number_spans(render(renamed, ROOT / "results" / "worksheet")))
+    # Three places show it: the first screen's vehicle line and two tables.
     assert problems == ["vehicle/tuned/stability/spectral_abscissa: not in summary.json (shown n/a), "
-                        "and no part above it is declared optional"] * 2, problems  # two tables show it
+                        "and no part above it is declared optional"] * 3, problems
 
 
 def test_a_unit_no_result_declares_fails_the_check(rendered):
