@@ -289,8 +289,7 @@ def test_a_peak_on_a_plateau_says_from_when_it_is_reached():
     exponentials of the same loop at that time and a grid step before it."""
     import json
 
-    from maglev_opt.analysis.check import (PLATEAU, PLATEAU_SAMPLES, Posing, _expm_value, loop_batch, time_peaks,
-                                           time_structure)
+    from maglev_opt.analysis.check import PLATEAU, PLATEAU_SAMPLES, Posing, _expm_value, loop_batch, time_peaks, time_structure
     from maglev_opt.vehicle import channel_set
     from problems import ROOT, worksheet
 
