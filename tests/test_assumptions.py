@@ -188,3 +188,27 @@ def test_what_cannot_be_moved_is_a_failure_with_its_reason(tmp_path, worksheet_s
     pade = entries["loop.pade_order"]
     assert pade.failure is None and [p["figures"].failure for p in pade.points] == [None, None] and not pade.log_derivative
     assert entries["vehicle.roll_damping"].failure is None
+
+
+def test_the_cars_limits_are_the_vehicle_stages_on_the_problems_delay_model():
+    """car_limits (the sensitivity study's reading of the car's limits at every magnet) against the committed vehicle
+    stage: the same values in every scenario the stage does not refine, and the passing step as the stage read it on
+    the problem's own delay model before refining it."""
+    import json
+
+    from maglev_opt.jobs.vehicle import car_limits
+    from maglev_opt.model.loop_model import loop_model
+    from maglev_opt.vehicle import channel_set
+
+    problem = load_problem(ROOT / "problems" / "worksheet.toml")
+    summary = json.loads((ROOT / "results" / "worksheet" / "summary.json").read_text())
+    chosen = summary["vehicle_choice"]["design"]
+    v = summary["vehicle"][chosen]
+    controller = channel_set(problem)
+    design = controller.with_gains([[v["gains"][n][k] for k in ("Ka", "Kv", "Ki", "Kf")] for n in controller.names], chosen)
+    found = {c.name: c for c in car_limits(problem, loop_model(problem), design)}
+    committed = {row["name"]: row for row in v["limits"] if row["key"].get("scenario") != "step_passing"}
+    assert committed and all(found[name].value == pytest.approx(row["value"], rel=1e-9) for name, row in committed.items())
+    before = v["motions"]["step_passing"]["on_the_problems_delay_model"]
+    for row in before:
+        assert found[row["name"]].value == pytest.approx(row["value"], rel=1e-9)

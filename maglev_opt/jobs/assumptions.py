@@ -11,15 +11,17 @@ point the study computes
 - every limit of every channel by the pure check (:func:`maglev_opt.analysis.check.check`, the tuner's and the tune
   stage's): whether it holds, and its relative margin to its bound (``Limit.margin_to_bound``; a bound of 0, such as
   stability, has a verdict and no margin). The active limits of the tuned design are reported one by one, with the
-  worst margin over every limit (-inf where a limit without a margin fails).
+  worst margin over every limit (-inf where a limit without a margin fails);
+- at the range's ends (physics mode), the car's gap and coil limits at every magnet, as the vehicle stage reads them
+  on the problem's own delay model (:func:`~maglev_opt.jobs.vehicle.car_limits`; the stage then refines the passing
+  step to the exact delay): the worst margin, and their verdicts among the flips.
 
 The derivative is the central difference over +-1 %, per unit of the key's SI value (for a key of one value) and as
 the change per relative change, d metric / d ln x (every entry of an array of tables scaled together). An entry's
 influence is the largest change over its range of any of these figures, relative for the decay rate (over its value at
 the problem's) and absolute for a margin (already relative); infinite where a limit's verdict flips or the car turns
-unstable. The report ranks the assumptions by it. Not measured here (each needs a vehicle or an export study per point):
-the vehicle's limits at every magnet, the nonlinear car, ride quality and the export; an entry whose key moves none of
-the measured figures says so.
+unstable. The report ranks the assumptions by it. Not measured here (each needs a nonlinear car or an export study per
+point): the nonlinear car, ride quality and the export; an entry whose key moves none of the measured figures says so.
 """
 
 from __future__ import annotations
@@ -42,10 +44,13 @@ STEP = 0.01
 FACTORS = (0.5, 2.0)
 DECAY = "decay_rate"
 WORST = "worst_limit_margin"
+CAR = "vehicle_worst_limit_margin"
 #: What the study measures at each point, and what it leaves to the stages (in the JSON and the report).
-MEASURES = ("the car's decay rate -max Re(lambda) of its certified loop (eigenvalues), and every limit of every channel by the "
-            "pure check (its verdict and its margin to its bound), the chosen design's gains held")
-NOT_MEASURED = "the vehicle's limits at every magnet, the nonlinear car, ride quality and the export"
+MEASURES = ("the car's decay rate -max Re(lambda) of its certified loop (eigenvalues), every limit of every channel by the "
+            "pure check (its verdict and its margin to its bound) and, at the range's ends, the car's limits at every magnet "
+            "on the problem's own delay model, the chosen design's gains held")
+NOT_MEASURED = ("the nonlinear car, ride quality and the export; the car's limits at every magnet are read at the range's "
+                "ends only (no derivative), on the problem's delay model (the vehicle stage refines the passing step further)")
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,7 @@ class Figures:
     margins: dict  # LimitKey -> relative margin to its bound
     violated: frozenset = frozenset()  # the LimitKeys that fail
     failure: str | None = None
+    car_margins: dict | None = None  # the car's limits at every magnet (key without the magnet -> margin); None: not read
 
     def metric(self, name) -> float | None:
         if self.failure is not None:
@@ -65,6 +71,9 @@ class Figures:
             return self.decay_rate
         if name == WORST:
             known = [m for m in self.margins.values() if m is not None]
+            return min(known) if known else None
+        if name == CAR:
+            known = [m for m in (self.car_margins or {}).values() if m is not None]
             return min(known) if known else None
         value = self.margins.get(name)
         return None if value is None else float(value)
@@ -216,12 +225,14 @@ def _si_values(problem: Problem, dotted: str) -> list[float]:
 # --------------------------------------------------------------------------- the verdicts' figures
 
 
-def figures(problem: Problem, gains: dict) -> Figures:
-    """The decay rate and every channel's limits of the design ``gains`` (channel -> [Ka, Kv, Ki, Kf])."""
+def figures(problem: Problem, gains: dict, *, car: bool = False) -> Figures:
+    """The decay rate and every channel's limits of the design ``gains`` (channel -> [Ka, Kv, Ki, Kf]); with ``car``,
+    also the car's limits at every magnet (:func:`~maglev_opt.jobs.vehicle.car_limits`), keyed without the magnet
+    (the worst magnet may move with the value)."""
     from ..analysis.check import Posing
     from ..model.loop_model import loop_model
     from ..vehicle import channel_set
-    from .vehicle import certified_loop
+    from .vehicle import car_limits, certified_loop
 
     controller = channel_set(problem)
     missing = [n for n in controller.names if n not in gains]
@@ -238,12 +249,22 @@ def figures(problem: Problem, gains: dict) -> Figures:
             margins[key] = float(c.margin_to_bound) if known else (None if c.satisfied else -math.inf)
             if not c.satisfied:
                 violated.add(key)
-    return Figures(float(-eig.real.max()), margins, frozenset(violated))
+    car_margins = None
+    if car:
+        found = car_limits(problem, model, design)
+        if found is not None:
+            car_margins = {}
+            for c in found:
+                key = c.key.replace(module=None, car="linear")  # "car (linear): peak gap error, gust": any magnet
+                car_margins[key] = c.margin_to_bound
+                if not c.satisfied:
+                    violated.add(key)
+    return Figures(float(-eig.real.max()), margins, frozenset(violated), car_margins=car_margins)
 
 
-def _figures_or_failure(problem_of, gains) -> Figures:
+def _figures_or_failure(problem_of, gains, car: bool = False) -> Figures:
     try:
-        return figures(problem_of(), gains)
+        return figures(problem_of(), gains, car=car)
     except (MaglevError, ValueError, TypeError, KeyError) as exc:  # a value the problem refuses: a point without figures
         return Figures(None, {}, failure=str(exc).split("; fix:")[0])
 
@@ -271,10 +292,11 @@ def sensitivity_study(problem: Problem, design, active: tuple[LimitKey, ...], *,
 
     started = time.perf_counter()
     gains = dict(zip(design.names, (list(g) for g in design.gains)))
-    metrics = [DECAY, *active, WORST]
-    labels = {DECAY: DECAY, WORST: WORST} | {k: k.label for k in active}
+    car = problem.mode != "worksheet"  # worksheet mode's car carries no limits at its modules
+    metrics = [DECAY, *active, WORST] + ([CAR] if car else [])
+    labels = {DECAY: DECAY, WORST: WORST} | {k: k.label for k in active} | ({CAR: CAR} if car else {})
     study = SensitivityStudy(design.design, labels=labels)
-    base = _figures_or_failure(lambda: problem, gains)
+    base = _figures_or_failure(lambda: problem, gains, car)
     study.nominal = {labels[m]: base.metric(m) for m in metrics}
     if base.failure is not None:
         study.failure = f"the design's figures at the problem's own values: {base.failure}"
@@ -284,11 +306,12 @@ def sensitivity_study(problem: Problem, design, active: tuple[LimitKey, ...], *,
         values, ends, why = _plan(problem, entry) if base.failure is None else ([], [], study.failure)
         steps = [] if why or key_spec(entry.key).kind is int else [(None, 1 - STEP), (None, 1 + STEP)]  # no derivative of a count
         plans.append((entry, values, ends, steps, why, len(jobs)))
-        jobs += [(entry.key, value, factor) for value, factor in ends + steps]
+        # The car's limits at the range's ends only: they take a car's responses each (seconds on a frame car).
+        jobs += [(entry.key, value, factor, car) for value, factor in ends] + [(entry.key, v, f, False) for v, f in steps]
 
     def run(job):
-        key, value, factor = job
-        return _figures_or_failure(lambda: moved(problem, key, factor=factor, value=value), gains)
+        key, value, factor, with_car = job
+        return _figures_or_failure(lambda: moved(problem, key, factor=factor, value=value), gains, with_car)
 
     results = fork_map(run, jobs, workers=workers)
     for entry, values, ends, steps, why, first in plans:
@@ -325,7 +348,8 @@ def sensitivity_study(problem: Problem, design, active: tuple[LimitKey, ...], *,
                 step = max((abs(v - ref) for v in finite), default=0.0)
             if step > change or which is None:
                 change, which = step, m
-        moves = bool(flips) or any(f.decay_rate != base.decay_rate or f.margins != base.margins for f in seen)
+        moves = bool(flips) or any(f.decay_rate != base.decay_rate or f.margins != base.margins
+                                   or f.car_margins != base.car_margins for f in seen)
         influence = None if not seen else math.inf if (flips or unstable) else change if moves else 0.0
         failure = points[0]["figures"].failure if not seen else None
         study.entries.append(Sensitivity(entry.key, entry.why, nominal, points, derivative, log_derivative, influence,

@@ -653,6 +653,25 @@ def certified_loop(problem: Problem, model: LoopModel, controller: Controller, b
     return vehicle.A if split is None else quotient(vehicle, split).A
 
 
+def car_limits(problem: Problem, model: LoopModel, controller: Controller) -> list[Limit] | None:
+    """The problem's gap and coil limits at every magnet of the car (physics mode), as the vehicle stage reads them on
+    the problem's own delay model, without its refinement of the passing step to the exact delay: the same car, the
+    same scenarios at the same sample rate, the same passing step. None where the car is unstable (no responses)."""
+    if problem.mode == "worksheet":
+        return None
+    body = vehicle_body(problem, model.plant)
+    vehicle = _coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
+    split = _force_free_split(model, controller, body)
+    simulated = vehicle if split is None else quotient(vehicle, split)
+    if simulated.spectral_abscissa >= 0:
+        return None
+    relative = _with_relative_heave(simulated, body.vertical)
+    responses = {name: simulate(relative, sc, samples_per_second=500.0)
+                 for name, sc in vehicle_scenarios(problem, vehicle, body.vertical).items()}
+    passing = _passing_step(problem, relative, body.geometry, body.vertical)
+    return _module_limits(problem, {**responses, "step_passing": passing}, {})
+
+
 def _force_free_split(model: LoopModel, controller: Controller, body):
     """The split of the car's states by the force-free integrator combinations, where the controller drives them
     (None where it does not: the full loop is certified, no quotient)."""

@@ -155,7 +155,8 @@ def _range_end(point: dict) -> str:
 
 
 def _metric_name(metric: str | None) -> str:
-    return {"decay_rate": "car's decay rate", "worst_limit_margin": "worst limit's margin"}.get(metric or "", f"margin of {metric}")
+    return {"decay_rate": "car's decay rate", "worst_limit_margin": "worst limit's margin",
+            "vehicle_worst_limit_margin": "worst margin of the car's limits at every magnet"}.get(metric or "", f"margin of {metric}")
 
 
 def _status_class(status: str) -> str:
@@ -554,6 +555,10 @@ class _Page:
                 worst = ", ".join(f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/metrics/worst_limit_margin', 3)}"
                                   f" ({n(f'{a}/sensitivities/points/{j}/limits_violated')} failing)"
                                   for j, p in enumerate(points) if not p.get("failure"))
+                if any("vehicle_worst_limit_margin" in (p.get("metrics") or {}) for p in points):
+                    worst += "; the car's, every magnet: " + ", ".join(
+                        f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/metrics/vehicle_worst_limit_margin', 3)}"
+                        for j, p in enumerate(points) if not p.get("failure"))
                 if not sens.get("moves_measured_figures"):
                     effect = "moves none of the measured figures"
                 elif sens.get("verdict_flips") or sens.get("turns_unstable"):
@@ -567,8 +572,8 @@ class _Page:
         what = (f"<p>Each assumed value moved over its range (the entry's <code>low</code> and <code>high</code>, else x0.5 and "
                 f"x2), every other key as given, the {escape(str(study.get('design', 'chosen')))} design's gains held: the car's "
                 "decay rate -max Re(lambda) of its certified loop (negative: the car is unstable there), the worst relative margin "
-                "of any limit of the pure check (negative: violated), and d(decay rate)/d(ln value) by a central difference over "
-                "+-1 %. Ranked by influence: a limit whose verdict flips (or a car that turns unstable) first, then the "
+                "of any limit of the pure check (negative: violated) and, at the ends, of the car's limits at every magnet on the "
+                "problem's own delay model; d(decay rate)/d(ln value) by a central difference over +-1 %. Ranked by influence: a limit whose verdict flips (or a car that turns unstable) first, then the "
                 "largest change over the range, relative for the decay rate, absolute for a margin. Not measured per "
                 f"point: {escape(str(study.get('not_measured', '')))}.</p>") if study else ""
         return ('<h3 id="assumptions">Assumptions, and what rests on each (ranked by influence)</h3>'
