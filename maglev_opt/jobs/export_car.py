@@ -112,10 +112,13 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
     car = sampled_car(model.structure, list(model.loop_parameters), body, ctrl.sample_rate_hz, ctrl.computation_delay)
     scenarios = nonlinear_vehicle_scenarios(problem, body)
     plant = model.plant if model.plant.has_nonlinear_model and nonlinear else None
-    out = {"model": {"linear": "the analog 12-module car (coupled rigid body, linearized magnets, coil lag, anti-aliasing filters), "
-                               "zero-order hold on every module's coil and superconducting commands",
-                     "nonlinear": "the same car on the nonlinear magnets K_m (I0 + c + s)^2 / gap^2 (K_m = K/12), the discrete law "
-                                  "held between samples (exponential trapezoidal rule on the magnets' departure from linear)"},
+    frames = len(body.layout.frames)
+    carried = f"{body.n_magnets} magnets" + (f" on {frames} levitation frames" if frames else "")
+    out = {"model": {"linear": f"the analog car of {carried} (coupled rigid body, linearized magnets, coil lag, anti-aliasing "
+                               "filters), zero-order hold on every magnet's coil and superconducting commands",
+                     "nonlinear": f"the same car on its {body.n_magnets} nonlinear magnets K_m (I0 + c + s)^2 / gap^2 (K_m: each "
+                                  "magnet's share of the loop's K, in proportion to its nominal force), the discrete law held "
+                                  "between samples (exponential trapezoidal rule on the magnets' departure from linear)"},
            "law": "the exported discrete law (the operations of the C step; the C is proven equal to it on the channel loops and "
                   "on the car's passing step, host.car)",
            "delay_model": CAR_DELAY_MODEL, "period": car.period, "hold_lag_samples": car.hold_lag, "delay_split": car.split,
@@ -157,7 +160,7 @@ def car_anti_windup(car, law: VehicleLaw, step, plant) -> dict:
     unsaturated command peaks highest."""
     lin = _car_run(car, law.linear(), step)
     scenario, scale = saturating_step(step, float(np.max(np.abs(lin.coil_command))), law.coil_limit)
-    out = {"plant": "the 12 nonlinear magnets, the discrete law in the loop", "runs": {},
+    out = {"plant": f"the car's {law.n_modules} nonlinear magnets, the discrete law in the loop", "runs": {},
            "scenario": dict(anti_windup_scenario(scale, scenario), physical="the guideway step passing under the car at ride.speed",
                             scaled_on="the linear sampled-data car (the nonlinear car's unsaturated command differs by the magnets' curvature)")}
     runs = {"anti_windup": dataclasses.replace(law, anti_windup=True), "no_anti_windup": dataclasses.replace(law, anti_windup=False),
