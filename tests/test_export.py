@@ -140,7 +140,7 @@ def test_cli_export_tuned_gains_end_to_end(tmp_path):
     assert set(summary["designs"]) == {"continuous", "discretized"}
     runs = summary["anti_windup"]["runs"]
     # physics mode: on the car's 12 nonlinear magnets, the passing step scaled until a module's coil saturates
-    assert summary["anti_windup"]["plant"].startswith("the 12 nonlinear magnets")
+    assert summary["anti_windup"]["plant"].startswith("the car's 12 nonlinear magnets")
     assert {r["car_model"] for r in summary["limits"] if "car_model" in r} == {"linear", "nonlinear"}
     assert runs["anti_windup"]["peak_coil_command"] == 15000.0 and runs["unsaturated"]["peak_coil_command"] > 15000.0
     assert runs["no_anti_windup"]["peak_sc_current"] > runs["anti_windup"]["peak_sc_current"]  # the integrator winds up without it

@@ -231,7 +231,7 @@ def test_the_exports_verdict_includes_the_cars_per_module_limits(tmp_path):
     # the channel-coordinate run: a diagnostic, named so, not a limit row
     assert result.diagnostics["all_channels_at_once"]["name"] == "diagnostic: all channels at once"
     assert not result.scenarios
-    assert result.anti_windup["plant"].startswith("the 12 nonlinear magnets")
+    assert result.anti_windup["plant"].startswith("the car's 12 nonlinear magnets")
     runs = result.anti_windup["runs"]
     assert runs["anti_windup"]["samples_at_or_beyond_limit"] > 0
     # scaled on the linear car to twice the limit; the nonlinear car's unsaturated command is near it (29.07 kA-turn
