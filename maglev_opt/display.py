@@ -86,6 +86,17 @@ def limit_value(value: float | None, unit: str, show: Display) -> str:
     return f"{value:.{digits}g}" + ("" if kind == "1" else f" {kind}")
 
 
+def told_apart(value: float, bound: float) -> tuple[str, str]:
+    """Value and bound with the fewest significant digits (at least 4) that show they differ: a violation by
+    0.003 % must not read "0.00127 (bound 0.00127)"."""
+    a = b = ""
+    for digits in range(4, 18):  # 17 significant digits tell any two doubles apart
+        a, b = f"{value:.{digits}g}", f"{bound:.{digits}g}"
+        if a != b or value == bound:
+            break
+    return a, b
+
+
 def limit_pair(value: float, bound: float, unit: str, show: Display) -> tuple[str, str]:
     """A limit's value and bound in the problem's display units, each with its unit, at the fewest significant digits
     (at least 4) that tell them apart: a violation by 0.003 % must not read "0.00127 in (bound 0.00127 in)"."""
@@ -107,9 +118,5 @@ def limit_pair(value: float, bound: float, unit: str, show: Display) -> tuple[st
     else:
         scale, label = 1.0, "" if kind == "1" else kind
     suffix = f" {label}" if label else ""
-    a = b = ""
-    for digits in range(4, 18):  # 17 significant digits tell any two doubles apart
-        a, b = f"{value * scale:.{digits}g}", f"{bound * scale:.{digits}g}"
-        if a != b or value == bound:
-            break
+    a, b = told_apart(value * scale, bound * scale)
     return a + suffix, b + suffix

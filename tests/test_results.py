@@ -67,7 +67,7 @@ def test_limit_value_is_rendered_from_the_unit_not_the_name():
 
 def test_violation_messages_tell_value_and_bound_apart():
     """A one-line failure message shows a violation however small: enough digits that value and bound differ."""
-    from maglev_opt.jobs.tune import _told_apart
+    from maglev_opt.display import told_apart as _told_apart
 
     assert _told_apart(0.00127008363450596, 0.00127) == ("0.0012701", "0.00127")
     assert _told_apart(2.428100835549078, 2.0) == ("2.428", "2")

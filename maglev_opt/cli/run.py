@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 from ..display import table
 from ..errors import OutputError
@@ -21,15 +22,14 @@ def add_parser(sub, add_problem_arguments) -> None:
     p.set_defaults(handler=run)
 
 
-def closing_summary(result) -> str:
-    """The report's first screen as text (verdict, gains, binding limits, vehicle, largest sensitivity), from summary.json's
-    own rendering, so the terminal says what the page says."""
+def closing_summary(summary_json: Path) -> str:
+    """The report's first screen as text (verdict, gains, binding limits, vehicle, largest sensitivity), read from the
+    run's summary.json as the page is, so the terminal says what the page says."""
     import json
 
     from ..report.html import answer_text
-    from ..results import finite
 
-    return answer_text(json.loads(json.dumps(finite(result.to_dict()))))
+    return answer_text(json.loads(summary_json.read_text()))
 
 
 def run(args) -> int:
@@ -55,6 +55,6 @@ def run(args) -> int:
                 for name, st in result.stages.items()]
         print(f"maglev-opt run: {problem.name} ({problem.mode} mode): {result.status} in {result.seconds:.1f} s")
         print(table(rows, "Stages"))
-        print("\n" + closing_summary(result))
+        print("\n" + closing_summary(out / "summary.json"))
         print(f"\nwrote {out}/report.html, summary.json, problem.toml and figures/\nreport: {out / 'report.html'}")
     return int(result.exit_code)

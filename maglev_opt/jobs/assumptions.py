@@ -232,7 +232,7 @@ def figures(problem: Problem, gains: dict, *, car: bool = False) -> Figures:
     from ..analysis.check import Posing
     from ..model.loop_model import loop_model
     from ..vehicle import channel_set
-    from .vehicle import car_limits, certified_loop
+    from .vehicle import car_limits, certified_car, certified_loop
 
     controller = channel_set(problem)
     missing = [n for n in controller.names if n not in gains]
@@ -240,7 +240,8 @@ def figures(problem: Problem, gains: dict, *, car: bool = False) -> Figures:
         return Figures(None, {}, failure=f"the moved problem has channels the design has no gains for: {', '.join(missing)}")
     design = controller.with_gains([gains[n] for n in controller.names], "held")
     model = loop_model(problem)
-    eig = np.linalg.eigvals(certified_loop(problem, model, design))
+    built = certified_car(problem, model, design) if problem.mode != "worksheet" else None  # once, for both readings
+    eig = np.linalg.eigvals(certified_loop(problem, model, design, built))
     margins, violated = {}, set()
     for ch, g in zip(design.channels, design.gains):
         for c in Posing.of(problem, model=model, **ch.tuner_options).check(list(g)).limits:
@@ -251,7 +252,7 @@ def figures(problem: Problem, gains: dict, *, car: bool = False) -> Figures:
                 violated.add(key)
     car_margins = None
     if car:
-        found = car_limits(problem, model, design)
+        found = car_limits(problem, model, design, built)
         if found is not None:
             car_margins = {}
             for c in found:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from .. import progress
 from ..design.tuning import Tuner, TuneResult, TuneStatus, tuning_leads
-from ..display import Display, limit_pair
+from ..display import Display, limit_pair, told_apart
 from ..model.channels import Controller
 from ..problem import Problem
 from ..results import Limit, LimitList
@@ -91,16 +91,6 @@ def tune_study(problem: Problem) -> TuneStudy:
     return TuneStudy(problem, analytic, result, channel_closed_forms(problem, result.controller), result.closed_form_checks)
 
 
-def _told_apart(value: float, bound: float) -> tuple[str, str]:
-    """Value and bound with the fewest significant digits (at least 4) that show they differ: a violation by
-    0.003 % must not read "0.00127 (bound 0.00127)"."""
-    for digits in range(4, 18):  # 17 significant digits tell any two doubles apart
-        a, b = f"{value:.{digits}g}", f"{bound:.{digits}g}"
-        if a != b or value == bound:
-            return a, b
-    return a, b
-
-
 def violations(result) -> str:
     """The limits a tuning violates, each with the model it fails at (the vehicle mode and its factor, when it is one).
 
@@ -129,7 +119,7 @@ def violations(result) -> str:
             value, bound = limit_pair(c.value, c.bound, c.unit, show)
         else:  # no problem to give display units: SI, told apart the same way
             unit = "" if c.unit in ("", "1") else f" {c.unit}"
-            value, bound = (x + unit for x in _told_apart(c.value, c.bound))
+            value, bound = (x + unit for x in told_apart(c.value, c.bound))
         parts.append(f"{c.name} = {value} (bound {bound}){where}")
     if parts and light:
         names = " and ".join(f"the {k} mode (mass factor {v:.3g})" for k, v in sorted(light.items(), key=lambda kv: kv[1]))

@@ -62,8 +62,8 @@ def _peaks(response, names) -> dict:
     return out
 
 
-def _n_modules(system: StateSpace) -> int:
-    """The car's module count: its outputs gap_error_1 .. gap_error_n (vehicle._coupled names them so)."""
+def magnet_count(system: StateSpace) -> int:
+    """The car's magnet (module) count: its outputs gap_error_1 .. gap_error_n (vehicle._coupled names them so)."""
     n = 0
     while f"gap_error_{n + 1}" in system.output_names:
         n += 1
@@ -72,7 +72,7 @@ def _n_modules(system: StateSpace) -> int:
 
 def _gap_peaks(response) -> dict:
     """Peak |gap error| (the magnet's gap minus nominal, along its axis): at each module on the sample grid, the worst refined."""
-    rows = [response.system.output_names.index(f"gap_error_{i + 1}") for i in range(_n_modules(response.system))]
+    rows = [response.system.output_names.index(f"gap_error_{i + 1}") for i in range(magnet_count(response.system))]
     sampled = np.abs(response.y[:, rows]).max(axis=0)
     worst = int(np.argmax(sampled))
     t, v = response.peak(f"gap_error_{worst + 1}")
@@ -86,7 +86,7 @@ def _with_relative_heave(system: StateSpace, factor) -> StateSpace:
     do not see the vertical guideway and are left out of the mean."""
     c = system.C[system.output_names.index("z")]
     d = system.D[system.output_names.index("z")].copy()
-    n = _n_modules(system)
+    n = magnet_count(system)
     factor = np.broadcast_to(np.asarray(factor, dtype=float), (n,))
     lifting = [i for i in range(n) if factor[i] != 0]
     for i in lifting:
@@ -206,11 +206,18 @@ def nonlinear_verdict(r: dict) -> str:
     return r.get("failure") or "failed"
 
 
-def _dominant_motion(A: np.ndarray, eigenvalue: complex, velocity_rows: list[int], inertia: np.ndarray, names) -> dict:
-    """Share of each body motion in a mode's kinetic energy (unit-free, so heave and pitch compare)."""
+def _mode_vector(A: np.ndarray, eigenvalue: complex) -> np.ndarray:
+    """The eigenvector of A whose eigenvalue is nearest ``eigenvalue``."""
     w, X = np.linalg.eig(A)
-    k = int(np.argmin(np.abs(w - eigenvalue)))
-    energy = inertia * np.abs(X[velocity_rows, k]) ** 2
+    return X[:, int(np.argmin(np.abs(w - eigenvalue)))]
+
+
+def _dominant_motion(A: np.ndarray, eigenvalue: complex, velocity_rows: list[int], inertia: np.ndarray, names,
+                     vector: np.ndarray | None = None) -> dict:
+    """Share of each body motion in a mode's kinetic energy (unit-free, so heave and pitch compare); ``vector``: the
+    mode's eigenvector when the caller has it (else found from A)."""
+    v = _mode_vector(A, eigenvalue) if vector is None else vector
+    energy = inertia * np.abs(v[velocity_rows]) ** 2
     share = energy / energy.sum() if energy.sum() > 0 else energy
     return {name: float(v) for name, v in zip(names, share)}
 
@@ -319,9 +326,9 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
         stability["body"] = "marginal: free heave and sway, undamped pitch and yaw (eq. 29-32)"
         simulated, marginal = vehicle, None
     else:
-        body = vehicle_body(problem, p)
+        car = certified_car(problem, model, controller)
+        body, vehicle = car.body, car.vehicle
         geo, mass_matrix, dof_names, n_modules = body.geometry, body.mass_matrix, body.dof_names, body.n_magnets
-        vehicle = _coupled_car(model, gains, body, W, names)
         dec = decompose_modes(body, p.mass, p.stiffness)
         drives_force_free = controller.drives_force_free(geo.axis_rows)
         modes = _mode_loops(dec, model, controller, drives_force_free)
@@ -348,8 +355,7 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
             certificate = _full_certificate(vehicle) if stability["stable"] else {
                 "certified": False, "status": "not_certified", "decay_rate": None, "reason": stability["reason"]}
         else:
-            split = _force_free_split(model, controller, body)
-            simulated = quotient(vehicle, split)
+            split, simulated = car.split, car.simulated
             stability = _stability(simulated.A, f"quotient by the {len(split.integrators)} force-free integrator combinations", shape)
             groups = {"gap errors": tuple(f"gap_error_{i + 1}" for i in range(n_modules)), "body motions": dof_names,
                       "control-coil currents": tuple(f"coil_{i + 1}" for i in range(n_modules)),
@@ -573,13 +579,11 @@ def _nonlinear_vehicle(problem: Problem, model: LoopModel, body, gains, channels
                      "rail contact at 1 % of the nominal gap; no anti-windup (the continuous law)"}
 
 
-def _passive_shares(A: np.ndarray, eigenvalue: complex, dof_names, state_names, body) -> dict:
+def _passive_shares(v: np.ndarray, dof_names, state_names, body) -> dict:
     """What holds and damps one mode passively: the shares of its elastic energy q^H K q and of its dissipation
     q'^H C q' held by each passive element of the body (the frames' air springs and dampers, the magnets' fringing
-    field and its eddy-current damping), from the mode's own eigenvector. The magnets' controlled force is the rest:
-    where the controller acts on the mode it holds it too, and these shares say only how the passive part splits."""
-    w, X = np.linalg.eig(A)
-    v = X[:, int(np.argmin(np.abs(w - eigenvalue)))]
+    field and its eddy-current damping), from the mode's own eigenvector ``v``. The magnets' controlled force is the
+    rest: where the controller acts on the mode it holds it too, and these shares say only how the passive part splits."""
     q = v[[state_names.index(n) for n in dof_names]]
     dq = v[[state_names.index(f"d{n}") for n in dof_names]]
     springs = suspension_matrix(body.layout, "stiffness") if body.layout.frames else np.zeros_like(body.passive_stiffness)
@@ -611,11 +615,12 @@ def _decay_rate_origin(problem: Problem, model: LoopModel, gains, channels, name
     eig = np.linalg.eigvals(A)
     slowest = eig[np.argmax(eig.real)]
     slowest = complex(slowest.real, abs(slowest.imag))
-    shares = _dominant_motion(vehicle.A, slowest, velocity_rows, np.diag(body.mass_matrix), dof_names)
+    vector = _mode_vector(vehicle.A, slowest)  # one eigendecomposition of the car for both readings of the mode
+    shares = _dominant_motion(vehicle.A, slowest, velocity_rows, np.diag(body.mass_matrix), dof_names, vector)
     main = max(shares, key=shares.get)
     motion = body.layout.mode_name(dof_names.index(main))
     seen = float(np.abs(W @ axis_rows[:, dof_names.index(main)]).max()) > 1e-9 * float(np.abs(axis_rows).max())
-    passive = _passive_shares(vehicle.A, slowest, dof_names, vehicle.state_names, body)
+    passive = _passive_shares(vector, dof_names, vehicle.state_names, body)
 
     def named(split_of: dict) -> str:
         ranked = sorted(((v, k) for k, v in split_of.items() if v >= 0.005), reverse=True)
@@ -642,32 +647,49 @@ def _decay_rate_origin(problem: Problem, model: LoopModel, gains, channels, name
             "held_by": passive["stiffness"], "damped_by": passive["damping"], "why": why}
 
 
-def certified_loop(problem: Problem, model: LoopModel, controller: Controller, body=None) -> np.ndarray:
+@dataclass(frozen=True)
+class CertifiedCar:
+    """The coupled car of a controller (physics mode) and the split by its force-free integrators (None where the
+    controller does not drive them): what the vehicle stage certifies and simulates."""
+
+    body: object  # maglev_opt.vehicle.VehicleBody
+    vehicle: StateSpace
+    split: object  # ForceFreeSplit | None
+
+    @property
+    def simulated(self) -> StateSpace:
+        """The loop the stage certifies and simulates: the full car, or its quotient by the force-free integrators."""
+        return self.vehicle if self.split is None else quotient(self.vehicle, self.split)
+
+
+def certified_car(problem: Problem, model: LoopModel, controller: Controller) -> CertifiedCar:
+    """The vehicle stage's car of ``controller`` (physics mode), built as :func:`vehicle_study` builds it."""
+    body = vehicle_body(problem, model.plant)
+    vehicle = _coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
+    return CertifiedCar(body, vehicle, _force_free_split(model, controller, body))
+
+
+def certified_loop(problem: Problem, model: LoopModel, controller: Controller, car: CertifiedCar | None = None) -> np.ndarray:
     """The state matrix of the loop the vehicle stage certifies for ``controller``: the coupled car (physics mode), by
     the force-free integrators' quotient where the controller drives them; worksheet mode's module loop."""
     if problem.mode == "worksheet":
         return model.closed_loop(list(controller.gains[0])).A
-    body = vehicle_body(problem, model.plant) if body is None else body
-    vehicle = _coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
-    split = _force_free_split(model, controller, body)
-    return vehicle.A if split is None else quotient(vehicle, split).A
+    return (car or certified_car(problem, model, controller)).simulated.A
 
 
-def car_limits(problem: Problem, model: LoopModel, controller: Controller) -> list[Limit] | None:
+def car_limits(problem: Problem, model: LoopModel, controller: Controller, car: CertifiedCar | None = None) -> list[Limit] | None:
     """The problem's gap and coil limits at every magnet of the car (physics mode), as the vehicle stage reads them on
     the problem's own delay model, without its refinement of the passing step to the exact delay: the same car, the
     same scenarios at the same sample rate, the same passing step. None where the car is unstable (no responses)."""
     if problem.mode == "worksheet":
         return None
-    body = vehicle_body(problem, model.plant)
-    vehicle = _coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
-    split = _force_free_split(model, controller, body)
-    simulated = vehicle if split is None else quotient(vehicle, split)
+    car = car or certified_car(problem, model, controller)
+    simulated, body = car.simulated, car.body
     if simulated.spectral_abscissa >= 0:
         return None
     relative = _with_relative_heave(simulated, body.vertical)
     responses = {name: simulate(relative, sc, samples_per_second=500.0)
-                 for name, sc in vehicle_scenarios(problem, vehicle, body.vertical).items()}
+                 for name, sc in vehicle_scenarios(problem, car.vehicle, body.vertical).items()}
     passing = _passing_step(problem, relative, body.geometry, body.vertical)
     return _module_limits(problem, {**responses, "step_passing": passing}, {})
 
@@ -790,7 +812,7 @@ def _module_limits(problem: Problem, responses: dict, motions: dict) -> list[Lim
     gap_bound = {"gust": lim.gust_gap, "descent": lim.descent_gap, "step_passing": lim.step_gap}
     out = []
     for name, response in responses.items():
-        modules = range(1, _n_modules(response.system) + 1)
+        modules = range(1, magnet_count(response.system) + 1)
         found = response.peaks([f"{what}_{i}" for what in ("gap_error", "coil") for i in modules])
         per = {what: [found[f"{what}_{i}"] for i in modules] for what in ("gap_error", "coil")}
         motions.setdefault(name, {})["per_module"] = {

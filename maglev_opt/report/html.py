@@ -329,27 +329,26 @@ class _Page:
         first = next((i for i, e in enumerate(entries) if (e.get("sensitivities") or {}).get("moves_measured_figures")), None)
         if first is None:
             return None
-        return ("Largest assumption sensitivity", [], [[self._assumption_effect(first)]],
+        return ("Largest assumption sensitivity", [], [[f"<code>{escape(entries[first]['key'])}</code> {self._assumption_effect(first)}"]],
                 '<a href="#assumptions">every assumption, ranked</a>')
 
     def _assumption_effect(self, i: int) -> str:
-        """What one assumed value does over its range, in a sentence: the verdicts it flips, else the figure it moves most."""
+        """What one assumed value does over its range, as a predicate ("flips 8 verdicts over its range ..."): the
+        verdicts it flips, else the figure it moves most."""
         n = self.n
-        entry = n.get(f"assumptions/{i}")
-        a, sens = f"assumptions/{i}", entry["sensitivities"]
+        a, sens = f"assumptions/{i}", n.get(f"assumptions/{i}/sensitivities")
         points = sens.get("points") or []
-        head = f"<code>{escape(entry['key'])}</code>"
         if sens.get("verdict_flips") or sens.get("turns_unstable"):
             flips = sens.get("verdict_flips") or []
             ends = ", ".join(f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/limits_violated')} limits fail"
                              for j, p in enumerate(points) if p.get("limits_violated") is not None)
             unstable = "; the car turns unstable at an end" if sens.get("turns_unstable") else ""
             named = ", ".join(escape(f) for f in flips[:3]) + (f" and {len(flips) - 3} more" if len(flips) > 3 else "")
-            return (f"{head} flips {len(flips)} verdict{'s' if len(flips) != 1 else ''} over its range ({ends}{unstable})"
+            return (f"flips {len(flips)} verdict{'s' if len(flips) != 1 else ''} over its range ({ends}{unstable})"
                     + (f": {named}" if flips else ""))
         metric = sens.get("influence_metric")
         ends = ", ".join(f"{_range_end(p)}: {n(f'{a}/sensitivities/points/{j}/metrics/{metric}', 4)}" for j, p in enumerate(points))
-        return (f"{head} moves the {escape(_metric_name(metric))} most: {ends} "
+        return (f"moves the {escape(_metric_name(metric))} most: {ends} "
                 f"(at the problem's value: {n(f'assumption_study/nominal/{metric}', 4)})")
 
     def summary(self) -> str:
@@ -562,7 +561,7 @@ class _Page:
                 if not sens.get("moves_measured_figures"):
                     effect = "moves none of the measured figures"
                 elif sens.get("verdict_flips") or sens.get("turns_unstable"):
-                    effect = self._assumption_effect(i).split("</code> ", 1)[1]
+                    effect = self._assumption_effect(i)
                 else:
                     effect = (f"{n(f'{a}/sensitivities/largest_change', 3)} "
                               f"({escape(_metric_name(sens.get('influence_metric')))})")

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..jobs.run_result import car_description
+from ..jobs.vehicle import magnet_count
 from ..units import LENGTH, from_si
 from . import figures
 
@@ -127,7 +128,7 @@ def module_gaps(study, scenario: str, length_unit: str):
     drawn once, labelled with their numbers)."""
     r = study.responses[scenario]
     # Every magnet's gap (the worksheet's 12 modules, the Transrapid section's 32 magnets): the outputs the car has.
-    count = sum(1 for name in r.system.output_names if name.startswith("gap_error_"))
+    count = magnet_count(r.system)
     word = car_description(study.problem)["magnet_word"]
     series = [_series(r, f"gap_error_{i + 1}", length_unit) for i in range(count)]
     groups = module_groups(series)
