@@ -239,7 +239,10 @@ def main() -> None:
     sections["sweeps"] = sweep_bench
     from goals_bench import goal_figures
     from peaks_bench import goal_rows
+    from study_bench import goal_rows as study_rows
 
+    sections["issue #30's goals: a whole study in seconds (whole processes; measured, goal, met)"] = lambda: {
+        what: f"{measured}   goal {goal}   {'met' if met else 'NOT MET'}" for what, measured, goal, met in study_rows()}
     sections["issue #29's goals (whole processes; measured, goal, met)"] = lambda: {
         what: f"{measured}   goal {goal}   {'met' if met else 'NOT MET'}" for what, measured, goal, met in goal_rows()}
     sections["issue #20's goals (whole processes; value, then goal)"] = lambda: {k: f"{v:.4g}   goal {g}" if isinstance(v, float) else f"{v}   goal {g}"

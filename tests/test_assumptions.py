@@ -212,3 +212,27 @@ def test_the_cars_limits_are_the_vehicle_stages_on_the_problems_delay_model():
     before = v["motions"]["step_passing"]["on_the_problems_delay_model"]
     for row in before:
         assert found[row["name"]].value == pytest.approx(row["value"], rel=1e-9)
+
+
+def test_a_check_kept_from_an_earlier_point_is_the_check_made_afresh():
+    """The study keeps each channel's check by its posing's bytes: a moved value that leaves a channel's posing as it
+    was reuses that check, and one that moves it checks again; every margin is the fresh check's, to the bit."""
+    from maglev_opt.design.analytic import closed_form_design
+    from maglev_opt.jobs import assumptions
+    from maglev_opt.vehicle import channel_set
+
+    problem = load_problem(ROOT / "problems" / "worksheet.toml")
+    controller = channel_set(problem)
+    spec = problem.spec
+    gains = {c.name: list(closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping,
+                                             spec.bandwidth).gains.vector) for c in controller.channels}
+    for key, reused in (("vehicle.roll_damping", True), ("scenarios.gust.force", False)):
+        assumptions._CHECKS.clear()
+        assumptions.figures(problem, gains)  # the nominal point's checks, kept
+        kept = len(assumptions._CHECKS)
+        at = moved(problem, key, factor=1.5)
+        warm = assumptions.figures(at, gains)
+        assert (len(assumptions._CHECKS) == kept) == reused, key
+        assumptions._CHECKS.clear()
+        fresh = assumptions.figures(at, gains)
+        assert warm.margins == fresh.margins and warm.violated == fresh.violated, key

@@ -12,6 +12,7 @@ import pytest
 
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.analysis.robustness import margins
+from maglev_opt.analysis.sampled import simulate_sampled
 from maglev_opt.cli.main import main
 from maglev_opt.codegen import C_FLAGS, HOST_TOLERANCE, flop_count, generate_step, host_proof, static_checks, target_proof, target_toolchain
 from maglev_opt.design.digital import tustin_law
@@ -317,3 +318,21 @@ def test_cli_export_design_is_resolved_as_every_sub_command_resolves_it(monkeypa
         assert controller == tuned and options["retune"] == retune
     with pytest.raises(SystemExit):  # one or the other
         main(["export", str(WORKSHEET), "--out", str(tmp_path), "--retune", "--keep-discretized", *sets])
+
+
+@needs_cc
+def test_the_host_proof_checks_the_c_at_every_sample_and_the_oracle_on_a_window(digital, sources, tmp_path):
+    """law_disagreement: the Python law at the inputs the C met, every sample; a step off by 1e-9 differs at (nearly)
+    every sample, the true C at none; the per-sample oracle agrees with the law at all samples on its window."""
+    from maglev_opt.codegen import ORACLE_WINDOW, c_step, compile_host, law_disagreement, recording
+
+    problem, loop, law = digital
+    gust = worksheet_scenarios(problem)["gust"]
+    step = recording(c_step(compile_host(sources, "double", tmp_path), "double", law))
+    run = simulate_sampled(loop, law, gust, step=step)
+    found = law_disagreement(law, step.calls, np.float64)
+    assert len(step.calls) == len(run.t) and found["relative_error"] == 0.0 and found["samples_differing"] == 0
+    assert found["oracle_equal"] and found["oracle_window"] == min(ORACLE_WINDOW, len(run.t))
+    wrong = ControlLaw(**{**law.to_dict(), "Kf": law.Kf * (1 + 1e-9)})
+    off = law_disagreement(wrong, step.calls, np.float64)
+    assert off["relative_error"] > HOST_TOLERANCE and off["samples_differing"] > len(run.t) // 2

@@ -259,11 +259,12 @@ def test_the_compiled_c_flies_the_car_as_the_python_law_does(setup, tmp_path):
     """The C in the loop of both cars on the passing step (issue #21 item 2): the compiled double step against the
     Python law, on the linear sampled-data car and on the 12 nonlinear magnets, sample by sample."""
     from maglev_opt.codegen import HOST_TOLERANCE, generate_step
-    from maglev_opt.jobs.export_car import car_host_proof
+    from maglev_opt.jobs.export_car import FlownCar, car_host_proof
 
     problem, model, gains, law, body, car, scenarios = setup
     generate_step(law, tmp_path / "c" / "double", "double")
-    proof = car_host_proof(problem, car, law, tmp_path / "c", tmp_path / "build")
+    proof = car_host_proof(FlownCar(car, scenarios, model.plant), law, tmp_path / "c", tmp_path / "build")
     assert proof["steps"] > 100 and proof["scenario"] == "step_passing"
     assert proof["double_vs_python"] <= HOST_TOLERANCE and proof["nonlinear_double_vs_python"] <= HOST_TOLERANCE
     assert proof["max_relative_error"] == max(proof["double_vs_python"], proof["nonlinear_double_vs_python"])
+    assert proof["oracle_equal"]

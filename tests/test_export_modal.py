@@ -213,3 +213,44 @@ def test_cli_export_modal_end_to_end(tmp_path):
     assert runs["unsaturated"]["peak_coil_command"] >= 2 * limit
     assert runs["anti_windup"]["peak_coil_command"] == limit and runs["anti_windup"]["samples_at_or_beyond_limit"] > 0
     assert runs["no_anti_windup"]["peak_sc_current"] > runs["anti_windup"]["peak_sc_current"]
+
+
+def test_the_law_at_every_sample_at_once_is_the_step_bit_for_bit(modal):
+    """step_samples (the host proof's evaluation of the Python law at every sample of a run) equals the per-sample step
+    exactly, saturated and not, in double and float32 arithmetic, for the central law and the module law."""
+    from maglev_opt.model.sampled import step_samples
+
+    problem, _, loops, law, plant = modal
+    rng = np.random.default_rng(7)
+    K = 200
+    state = rng.normal(size=(K, law.n_channels)) * 1e-3
+    sensors = [rng.normal(size=(K, law.n_modules)) * s for s in (5e-3, 1e-2, 1.0)]  # large enough that some modules saturate
+    one = loops[0].law
+    module_state, module_sensors = rng.normal(size=(K, 1)) * 1e-3, rng.normal(size=(K, 3)) * np.array([5e-3, 1e-2, 1.0])
+    for dtype in (np.float64, np.float32):
+        together = step_samples(law, state, sensors, dtype)
+        for k in range(K):
+            each = law.step(state[k], *(s[k] for s in sensors), dtype=dtype)
+            for a, b in zip(together, each):
+                assert a.dtype == dtype and np.array_equal(a[k], b)
+        module = step_samples(one, module_state, [module_sensors], dtype)
+        for k in range(K):
+            for a, b in zip(module, one.step(module_state[k, 0], module_sensors[k], dtype=dtype)):
+                assert np.array_equal(a[k, 0], b)
+    assert np.any(np.abs(step_samples(law, state, sensors)[1]) == law.coil_limit)  # the saturation was exercised
+
+
+def test_the_stacked_channel_loops_are_each_channels_own(modal):
+    """ChannelLoops advances, measures and outputs every channel at once: each channel's own SampledLoop to rounding."""
+    problem, _, loops, law, plant = modal
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=plant.n_analog)
+    early, late, held = (rng.normal(size=plant.n_commands) for _ in range(3))
+    w, slope = rng.normal(size=2), rng.normal(size=2)
+    cuts = np.cumsum([0] + [d.loop.n_analog for d in loops])
+    for j, d in enumerate(loops):
+        xs, cj = x[cuts[j]:cuts[j + 1]], slice(2 * j, 2 * j + 2)
+        for got, own in ((plant.advance(x, early, late, w, slope)[cuts[j]:cuts[j + 1]], d.loop.advance(xs, early[cj], late[cj], w, slope)),
+                         (plant.measure(x, held, w)[3 * j:3 * j + 3], d.loop.measure(xs, held[cj], w)),
+                         (plant.outputs(x, held, w)[4 * j:4 * j + 4], d.loop.outputs(xs, held[cj], w))):
+            np.testing.assert_allclose(got, own, rtol=1e-14, atol=1e-14 * np.max(np.abs(own)))

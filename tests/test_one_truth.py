@@ -36,3 +36,20 @@ def test_sweep_path_and_tune_path_agree_to_the_last_digit():
     assert set(pairs) <= set(check), sorted(check)
     for limit, column in pairs.items():
         assert row[column] == check[limit], (limit, row[column], check[limit])
+
+
+def test_the_gap_floor_and_the_force_law_are_written_once():
+    """The floor under the force law's gap and K I^2 / z^2 each have one definition (model.magnet); every simulator
+    (the module, the car, the sampled car, the sampled module) calls them."""
+    import re
+    from pathlib import Path
+
+    import maglev_opt
+
+    package = Path(maglev_opt.__file__).parent
+    sources = {p: p.read_text() for p in package.rglob("*.py")}
+    floors = [(p.name, line) for p, text in sources.items() for line in text.splitlines() if "0.5 * CONTACT" in line]
+    assert len(floors) == 1 and floors[0][0] == "magnet.py", floors
+    # the law itself (or its inverse for K, the operating point's): x * y**2 / z**2 written out, only in model/magnet.py
+    laws = [(p.name, m.group(0)) for p, text in sources.items() for m in re.finditer(r"\w+ \* [\w()+ ]+\*\*\s?2 / [\w()+ -]+\*\*\s?2", text)]
+    assert laws and {name for name, _ in laws} == {"magnet.py"}, laws

@@ -77,3 +77,29 @@ def test_the_run_job_computes_without_drawing(tmp_path):
     assert stored["analytic"]["gains"]["Ka"] == pytest.approx(result.analytic.design.gains.Ka, rel=1e-15)
     assert stored["stages"]["analytic"]["status"] == "ok"
     assert not (tmp_path / "figures").exists() and not (tmp_path / "report.html").exists()
+
+
+@pytest.mark.parametrize("background", [True, False])
+def test_a_drawing_that_raises_makes_its_stage_an_error_and_keeps_the_numbers(tmp_path, background):
+    """Drawn beside the next stage (a forked process) or in this one, a drawing that raises is the stage's error
+    (exit 4, its traceback in a file); the stage's numbers and the other stages' figures stay."""
+    import maglev_opt.jobs.run as job
+    from maglev_opt.jobs.run_result import FigureRecord
+
+    def drawings(stage, result, folder):
+        def draw():
+            if stage == "analytic":
+                raise RuntimeError("the pole-zero map has no axes")
+            return [FigureRecord(stage, stage, "drawn", {})]
+        return [draw]
+
+    study = job.RunStudy(load_problem(WORKSHEET), tmp_path, progress=job.Progress("w", stream=open(tmp_path / "log", "w")),
+                         figures=drawings, settings=job.RunSettings(stages=("analytic", "robustness"), figures_in_background=background))
+    result = study.run()
+    analytic = result.stages["analytic"]
+    assert analytic.status == "error" and analytic.exit_code == 4
+    assert "the pole-zero map has no axes" in analytic.message and "traceback-analytic-figures.txt" in analytic.message
+    assert "the pole-zero map has no axes" in (tmp_path / "traceback-analytic-figures.txt").read_text()
+    assert result.analytic is not None and result.stages["robustness"].status == "ok"
+    assert [f.stage for f in result.figures] == ["robustness"]
+    assert json.loads((tmp_path / "summary.json").read_text())["stages"]["analytic"]["status"] == "error"

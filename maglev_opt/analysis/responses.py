@@ -199,6 +199,11 @@ def _exact_output(system: StateSpace, scenario: Scenario, starts: tuple, t: floa
 _BLOCK = 128  # samples per vectorised block: E^0..E^127 applied to each block's start state at once
 
 
+#: Augmented loops larger than this refine a peak with the exponential's action (``expm_multiply``), smaller ones
+#: with the exponential (:meth:`ExactPeaks._advance`); both exact to double rounding (measured agreement 1e-14).
+_ACTION_ABOVE = 64
+
+
 class ExactPeaks:
     """Exact peaks of piecewise-linear scenarios on one closed loop (build once per loop, reuse per scenario).
 
@@ -235,6 +240,16 @@ class ExactPeaks:
                 powers[k] = E @ powers[k - 1]
             self._powers[h] = (powers, np.einsum("pn,knj->kpj", self.C_aug, powers), E @ powers[-1])
         return self._powers[h]
+
+    def _advance(self, z: np.ndarray, s: float) -> np.ndarray:
+        """exp(M s) z: the matrix exponential's action alone on a car-sized loop (no exponential of the matrix is
+        formed), the exponential itself on a module-sized one, where it is cheaper (measured: 11 ms against 160 ms at
+        the Transrapid car's 218 augmented states, 1.0 ms against 0.23 ms at a module loop's 11)."""
+        if self.M.shape[0] > _ACTION_ABOVE:
+            from scipy.sparse.linalg import expm_multiply  # only cars reach here: a module loop's commands skip its import
+
+            return expm_multiply(self.M * s, z)
+        return scipy.linalg.expm(self.M * s) @ z
 
     def peaks(self, scenario: Scenario) -> dict[str, tuple[float, float]]:
         """Output name -> (time, signed value) of its largest |value| over the scenario."""
@@ -274,7 +289,7 @@ class ExactPeaks:
         cM, cMM = c @ self.M, c @ self.M @ self.M
         s = 0.0
         for _ in range(4):
-            zs = scipy.linalg.expm(self.M * s) @ z if s else z
+            zs = self._advance(z, s) if s else z
             d1, d2 = cM @ zs, cMM @ zs
             if d2 == 0 or not math.isfinite(d1 / d2):
                 break
@@ -283,7 +298,7 @@ class ExactPeaks:
                 s = s_new
                 break
             s = s_new
-        refined = float(c @ (scipy.linalg.expm(self.M * s) @ z))
+        refined = float(c @ self._advance(z, s))
         if abs(refined) > size:
             return float(t + s), refined
         return float(t), float(value)

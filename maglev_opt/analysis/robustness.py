@@ -28,6 +28,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from ..model.closed_loop import StateSpace
@@ -136,14 +137,69 @@ def margins(loop: StateSpace, w_min: float = 1e-2, w_max: float | None = None, d
                       r["stable_with_delay"])
 
 
+class _HessenbergResponse:
+    """G(z) = C (z I - A)^-1 B + D of a SISO system, evaluated on many z from one Hessenberg form A = Q H Q^T.
+
+    (z I - H) is upper Hessenberg: Gaussian elimination with partial pivoting between adjacent rows factors it,
+    P (z I - H) = L U, in O(n^2), vectorized over the frequencies (Laub's method), where a dense complex LU per
+    frequency is O(n^3) and was most of the sample-rate sweep. G = c^T U^-1 (L^-1 P b) takes v = U^-T c by forward
+    substitution as each row of U is made, so U is never stored. Backward stable like the direct solve (no
+    eigenvectors: they are ill-conditioned near a cancellation, and the delay's shift register is a Jordan block);
+    tests/test_sampled_fast.py holds it to the direct solve and to a 200-bit evaluation (python-flint).
+    """
+
+    #: Up to this many points, one LAPACK solve per point (see __call__).
+    FEW = 8
+
+    def __init__(self, system: StateSpace):
+        # Balanced first (T: a permutation times powers of 2, exact): the loop's states span many orders of magnitude
+        # (metres to ampere-turns), and an orthogonal Q mixing them unbalanced loses the small ones' digits (1e-7 relative
+        # at 16 kHz, against 1e-14 for the direct solve).
+        balanced, T = scipy.linalg.matrix_balance(np.asarray(system.A, dtype=float))
+        H, Q = scipy.linalg.hessenberg(balanced, calc_q=True)
+        self.H = np.triu(H, -1)  # exactly Hessenberg (hessenberg() leaves rounding-level entries below the subdiagonal)
+        self.b = Q.T @ np.linalg.solve(T, np.asarray(system.B, dtype=float)[:, 0])
+        self.c = np.asarray(system.C, dtype=float)[0] @ T @ Q
+        self.d = float(system.D[0, 0])
+
+    def __call__(self, z) -> np.ndarray:
+        """G at each point of ``z`` (complex, any length)."""
+        z = np.atleast_1d(np.asarray(z, dtype=complex))
+        H, b, c, n, F = self.H, self.b, self.c, self.H.shape[0], len(z)
+        if F <= self.FEW:
+            # LAPACK's LU of the same Hessenberg matrix makes the same pivot choices (the rows below k+1 stay exactly
+            # zero in column k), without n steps of array overhead: a root finder's single points cost a tenth
+            lhs = z[:, None, None] * np.eye(n) - H
+            return np.linalg.solve(lhs, np.broadcast_to(b.astype(complex), (F, n))[..., None])[..., 0] @ c + self.d
+        row = np.empty((n, F), dtype=complex)  # the pivot row carried down (columns k: are live at step k)
+        row[:] = -H[0][:, None]
+        row[0] += z
+        rhs = np.full(F, b[0], dtype=complex)
+        acc = np.zeros((n, F), dtype=complex)  # sum over the finished rows j of U[j, :] v_j
+        G = np.full(F, self.d, dtype=complex)
+        for k in range(n - 1):
+            nxt = np.empty((n - k, F), dtype=complex)  # row k+1 of z I - H, from column k (zeros before it)
+            nxt[:] = -H[k + 1, k:][:, None]
+            nxt[1] += z
+            nrhs = np.full(F, b[k + 1], dtype=complex)
+            p, prhs, q, qrhs = row[k:], rhs, nxt, nrhs
+            swap = np.abs(nxt[0]) > np.abs(p[0])
+            if swap.any():
+                p, q = np.where(swap, nxt, p), np.where(swap, p, nxt)
+                prhs, qrhs = np.where(swap, nrhs, rhs), np.where(swap, rhs, nrhs)
+            v = (c[k] - acc[k]) / p[0]  # p is row k of U
+            acc[k + 1:] += v * p[1:]
+            G += v * prhs
+            factor = q[0] / p[0]
+            row[k + 1:] = q[1:] - factor * p[1:]
+            rhs = qrhs - factor * prhs
+        return G + (c[n - 1] - acc[n - 1]) / row[n - 1] * rhs
+
+
 def discrete_frequency_response(system: DiscreteStateSpace, omega: np.ndarray) -> np.ndarray:
-    """C (e^{jwT} I - A)^-1 B + D for a SISO discrete system, by one batched complex solve."""
+    """C (e^{jwT} I - A)^-1 B + D for a SISO discrete system on a grid (:class:`_HessenbergResponse`)."""
     omega = np.atleast_1d(np.asarray(omega, dtype=float))
-    n = system.A.shape[0]
-    z = np.exp(1j * omega * system.dt)
-    lhs = z[:, None, None] * np.eye(n)[None] - system.A[None]
-    rhs = np.broadcast_to(system.B.astype(complex), (len(omega),) + system.B.shape)
-    return (system.C @ np.linalg.solve(lhs, rhs))[:, 0, 0] + system.D[0, 0]
+    return _HessenbergResponse(system)(np.exp(1j * omega * system.dt))
 
 
 def discrete_margins(loop: DiscreteStateSpace, w_min: float = 1e-2, points: int = 4000) -> Robustness:
@@ -155,10 +211,11 @@ def discrete_margins(loop: DiscreteStateSpace, w_min: float = 1e-2, points: int 
     nyquist = math.pi / loop.dt
     omega = np.logspace(math.log10(w_min), math.log10(nyquist), points)
     omega[-1] = nyquist
-    L = discrete_frequency_response(loop, omega)
+    response = _HessenbergResponse(loop)  # one reduction for the grid and every refinement
+    L = response(np.exp(1j * omega * loop.dt))
 
     def one(w: float) -> complex:
-        return discrete_frequency_response(loop, np.array([w]))[0]
+        return response(np.exp(1j * np.array([w]) * loop.dt))[0]
 
     S = np.abs(1.0 / (1.0 + L))
     k = int(np.argmax(S))

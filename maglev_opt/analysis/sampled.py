@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -207,45 +208,95 @@ def inter_sample(loop: SampledLoop, response: SampledResponse, substeps: int = 1
                        response.peak("coil_ampere_turns")[1], max(coil_fine, response.peak("coil_ampere_turns")[1]))
 
 
-#: Samples propagated per matrix product in :func:`linear_sampled_outputs`.
+#: Samples whose outputs come from one block start in :func:`linear_sampled_outputs`.
 LINEAR_BLOCK = 64
 
 
+@functools.lru_cache(maxsize=64)
+def _segment_inputs(scenario: Scenario, period: float, horizon: float | None):
+    """What :func:`linear_sampled_outputs` needs of :func:`scenario_samples`: (samples, resets, w and slope at 0 and at
+    each reset). The resets are the first samples of the segments of constant slope; cached, because a check runs the
+    same scenarios at one rate on every model of its set, and the samples are O(horizon / period) to make."""
+    t, w, slopes = scenario_samples(scenario, period, horizon)
+    m = w.shape[1]
+    starts = np.nonzero(np.any(slopes[1:] != slopes[:-1], axis=1))[0] + 1
+    resets = tuple(int(k) for k in starts if 1 <= k < len(slopes))
+    first = np.concatenate([w[0], slopes[0] if len(slopes) else np.zeros(m)])
+    at_resets = {k: np.concatenate([w[k], slopes[k]]) for k in resets}
+    return len(t), resets, first, at_resets
+
+
 def linear_sampled_outputs(loop: SampledLoop, law: ControlLaw, scenario: Scenario, horizon: float | None = None) -> np.ndarray:
-    """Outputs at t_k^- of the unsaturated loop, from its closed-loop matrices alone.
+    """Outputs at t_k^- of the unsaturated loop, from its closed-loop matrices alone (:class:`LinearOutputs`).
 
     The same numbers as :func:`simulate_sampled` with ``law.linear()`` (tested), without stepping the
     controller in Python: the scenario inputs ride in the state, [z, w, s] -> [A z + Bw w + Bs s, w + T s, s].
     """
-    t, w, slopes = scenario_samples(scenario, loop.period, horizon)
-    cl = loop.closed_loop(law)
-    Bs = loop.closed_loop_slopes(law)
-    N, m = cl.A.shape[0], 2
-    E = np.zeros((N + 2 * m, N + 2 * m))
-    E[:N, :N], E[:N, N:N + m], E[:N, N + m:] = cl.A, cl.B, Bs
-    E[N:N + m, N:N + m] = np.eye(m)
-    E[N:N + m, N + m:] = loop.period * np.eye(m)
-    E[N + m:, N + m:] = np.eye(m)
-    # segments of constant slope: the scenario's breakpoints are samples (scenario_samples checked it); at the
-    # first sample of a segment the scenario's exact value and the segment's slope replace the propagated ones
-    starts = [int(k) + 1 for k in np.nonzero(np.any(slopes[1:] != slopes[:-1], axis=1))[0]]
-    resets = sorted({k for k in starts if 1 <= k < len(slopes)})
-    states = np.empty((len(t), N + 2 * m))
-    states[0] = np.concatenate([np.zeros(N), w[0], slopes[0] if len(slopes) else np.zeros(m)])
-    # x_{k+j} = E^j x_k for j = 1..BLOCK in one product: stepping sample by sample in Python cost 0.1 s a call
-    # (the export's limit checks make thousands); the powers differ from repeated products by rounding only.
-    powers = np.empty((LINEAR_BLOCK, *E.shape))
-    powers[0] = E
-    for j in range(1, LINEAR_BLOCK):
-        powers[j] = E @ powers[j - 1]
-    k, next_reset = 1, 0
-    while k < len(t):
-        while next_reset < len(resets) and resets[next_reset] < k:
-            next_reset += 1
-        stop = min(len(t) - 1, k + LINEAR_BLOCK - 1, resets[next_reset] if next_reset < len(resets) else len(t))
-        states[k:stop + 1] = powers[:stop - k + 1] @ states[k - 1]
-        if next_reset < len(resets) and stop == resets[next_reset]:
-            states[stop, N:] = np.concatenate([w[stop], slopes[stop]])
-        k = stop + 1
-    return states[:, :N] @ cl.C.T + states[:, N:N + m] @ cl.D.T
+    return LinearOutputs(loop, law).of(scenario, horizon)
 
+
+class LinearOutputs:
+    """:func:`linear_sampled_outputs` of one loop and law, built once for every scenario run on them.
+
+    y_{k+j} = [C D 0] E^j x_k for j = 1..BLOCK: the output rows' powers, one (4 BLOCK, dim) matrix, applied to the
+    states at every block's start in one product; the states inside a block are never formed (stacking E^j x_k was a
+    (BLOCK, dim, dim) product a block, most of the sample-rate sweep). The outputs differ from stepping sample by
+    sample by rounding only (tested; E^BLOCK is the repeated product, as accurate as stepping, where binary powering
+    lost a digit on the lightly damped 1 kHz loop).
+    """
+
+    def __init__(self, loop: SampledLoop, law: ControlLaw):
+        cl = loop.closed_loop(law)
+        Bs = loop.closed_loop_slopes(law)
+        N, m = cl.A.shape[0], 2
+        E = np.zeros((N + 2 * m, N + 2 * m))
+        E[:N, :N], E[:N, N:N + m], E[:N, N + m:] = cl.A, cl.B, Bs
+        E[N:N + m, N:N + m] = np.eye(m)
+        E[N:N + m, N + m:] = loop.period * np.eye(m)
+        E[N + m:, N + m:] = np.eye(m)
+        out_rows = np.zeros((cl.C.shape[0], N + 2 * m))
+        out_rows[:, :N], out_rows[:, N:N + m] = cl.C, cl.D
+        rows = np.empty((LINEAR_BLOCK, *out_rows.shape))
+        rows[0] = out_rows @ E
+        block = E
+        for j in range(1, LINEAR_BLOCK):
+            rows[j] = rows[j - 1] @ E
+            block = E @ block
+        self.period, self.N, self.E, self.out_rows, self.block = loop.period, N, E, out_rows, block
+        self.rows = rows.reshape(-1, N + 2 * m)
+
+    def of(self, scenario: Scenario, horizon: float | None = None) -> np.ndarray:
+        """(samples, 4) outputs at t_k^- of ``scenario`` from rest, up to ``horizon`` (default: the scenario's)."""
+        try:
+            samples, resets, first, at_resets = _segment_inputs(scenario, self.period, horizon)
+        except TypeError:  # a scenario built with unhashable values (lists): the same, uncached
+            samples, resets, first, at_resets = _segment_inputs.__wrapped__(scenario, self.period, horizon)
+        E, N = self.E, self.N
+        y = np.empty((samples, self.out_rows.shape[0]))
+        x = np.concatenate([np.zeros(N), first])
+        y[0] = self.out_rows @ x
+        # at the first sample of a segment (a scenario breakpoint: scenario_samples checked they are samples) the
+        # scenario's exact value and the segment's slope replace the propagated ones; the stretches between are independent
+        for start, last in zip([0, *resets], [*resets, samples - 1]):  # samples start+1..last come from x_start
+            count = last - start
+            if count <= 0:
+                continue
+            blocks = -(-count // LINEAR_BLOCK)
+            # block starts x_{start + i BLOCK} = E^(i BLOCK) x_start, by doubling: log2(blocks) products, not a Python loop
+            starts = np.empty((blocks, x.size))
+            starts[0] = x
+            filled, jump = 1, self.block
+            while filled < blocks:
+                take = min(filled, blocks - filled)
+                starts[filled:filled + take] = starts[:take] @ jump.T
+                filled += take
+                if filled < blocks:
+                    jump = jump @ jump
+            y[start + 1:last + 1] = (starts @ self.rows.T).reshape(blocks * LINEAR_BLOCK, -1)[:count]
+            if last in at_resets:
+                x = starts[-1]
+                for _ in range(count - (blocks - 1) * LINEAR_BLOCK):
+                    x = E @ x
+                x[N:] = at_resets[last]
+                y[last] = self.out_rows @ x
+        return y

@@ -425,40 +425,68 @@ class _SolveLog:
 
 
 class _DecayLMI:
-    """LMI ``I <= P <= p_max I``, ``A_i^T P + P A_i + 2 alpha P <= 0`` (DPP in alpha)."""
+    """LMI ``I <= P <= p_max I``, ``A_i^T P + P A_i + 2 alpha P <= 0`` (DPP in alpha).
 
-    def __init__(self, vertices_b: Sequence[np.ndarray], p_max: float):
-        n = vertices_b[0].shape[0]
-        self.P = cp.Variable((n, n), symmetric=True)
+    ``vertex_parameters``: the vertices are cvxpy Parameters, and :meth:`update` puts new ones of the same count and
+    size into the same problems, so that a bisection over box sizes canonicalizes once (measured on the worksheet's
+    robust boxes: a third of the stage was cvxpy rebuilding the same problem; the boxes found are the same). Without
+    it the vertices are constants of the problem: the decay-rate bisection of one loop keeps them so, where Clarabel's
+    answers near the supremum were measured closer to it (the worksheet's module loop: 1e-8 below the spectral
+    abscissa against 1e-5 with parameters). Each problem is built when first solved.
+    """
+
+    def __init__(self, vertices_b: Sequence[np.ndarray], p_max: float, *, vertex_parameters: bool = False):
+        self.n, self.p_max = vertices_b[0].shape[0], p_max
+        if vertex_parameters:
+            self.vertices = [cp.Parameter((self.n, self.n)) for _ in vertices_b]
+            self.update(vertices_b)
+        else:
+            self.vertices = [np.asarray(Ab, dtype=float) for Ab in vertices_b]
+        self._feasibility = self._margin = None
+
+    def update(self, vertices_b: Sequence[np.ndarray]) -> None:
+        """New vertices (as many, as large) in the same problems; only with ``vertex_parameters``."""
+        for parameter, Ab in zip(self.vertices, vertices_b, strict=True):
+            parameter.value = np.asarray(Ab, dtype=float)
+
+    def _build_feasibility(self):
+        eye = np.eye(self.n)
+        self.P = cp.Variable((self.n, self.n), symmetric=True)
         self.alpha = cp.Parameter()
-        eye = np.eye(n)
-        cons = [self.P >> eye, self.P << p_max * eye]
-        for Ab in vertices_b:
+        cons = [self.P >> eye, self.P << self.p_max * eye]
+        for Ab in self.vertices:
             cons.append(_sym(Ab.T @ self.P + self.P @ Ab + 2 * self.alpha * self.P) << 0)
         # Minimising trace(P) rather than a zero objective: Clarabel's feasibility answers
         # near the supremum were unreliable with a zero objective (InsufficientProgress
         # or false "infeasible" 1e-4 below it), but dependable with this bounded one.
-        self.prob = cp.Problem(cp.Minimize(cp.trace(self.P)), cons)
+        return cp.Problem(cp.Minimize(cp.trace(self.P)), cons)
+
+    def _build_margin(self):
         # Max-margin variant: a deeper interior point for when the feasibility P is too
         # close to the boundary to survive the exact check.
-        self.Pm = cp.Variable((n, n), symmetric=True)
+        eye = np.eye(self.n)
+        self.Pm = cp.Variable((self.n, self.n), symmetric=True)
         self.t = cp.Variable()
         self.alpha_m = cp.Parameter()
-        cons_m = [self.Pm >> eye, self.Pm << p_max * eye]
-        for Ab in vertices_b:
+        cons_m = [self.Pm >> eye, self.Pm << self.p_max * eye]
+        for Ab in self.vertices:
             cons_m.append(_sym(Ab.T @ self.Pm + self.Pm @ Ab + 2 * self.alpha_m * self.Pm)
                           + self.t * eye << 0)
-        self.prob_m = cp.Problem(cp.Maximize(self.t), cons_m)
+        return cp.Problem(cp.Maximize(self.t), cons_m)
 
     def feasible(self, alpha: float, log: _SolveLog) -> np.ndarray | None:
+        if self._feasibility is None:
+            self._feasibility = self._build_feasibility()
         self.alpha.value = float(alpha)
-        if log.run(self.prob) and self.P.value is not None:
+        if log.run(self._feasibility) and self.P.value is not None:
             return np.array(self.P.value)
         return None
 
     def max_margin(self, alpha: float, log: _SolveLog) -> np.ndarray | None:
+        if self._margin is None:
+            self._margin = self._build_margin()
         self.alpha_m.value = float(alpha)
-        if log.run(self.prob_m) and self.Pm.value is not None and self.t.value is not None \
+        if log.run(self._margin) and self.Pm.value is not None and self.t.value is not None \
                 and float(self.t.value) > 0:
             return np.array(self.Pm.value)
         return None
@@ -490,6 +518,10 @@ def _spectrum(A: np.ndarray):
 # ---------------------------------------------------------------------------
 # decay rate of one system
 # ---------------------------------------------------------------------------
+
+
+#: Below the spectral abscissa's decay rate, where :func:`certify_decay_rate` probes the LMI after its first probe fails.
+PROBE_DECADES = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 
 
 def certify_decay_rate(A, *, rtol: float = 1e-8, backoff: float = 2e-7, p_max: float = 1e6,
@@ -568,6 +600,17 @@ def certify_decay_rate(A, *, rtol: float = 1e-8, backoff: float = 2e-7, p_max: f
             # Without the probe the bracket extends past -max Re(lambda), so the LMI alone
             # has to locate the supremum (used to test the LMI against the eigenvalues).
             lo, hi = 0.0, (top if probe_first else 2.0 * alpha_sup)
+            if probe_first:
+                # The supremum is -max Re(lambda) for one system: probes a decade further below it each bracket it in
+                # a few solves, and the bisection runs on that bracket (measured on the worksheet's module loops: 10
+                # solves instead of 28, the same supremum to rtol).
+                for decade in PROBE_DECADES:
+                    trial = alpha_sup * (1.0 - decade)
+                    Pm = lmi.feasible(trial, log)
+                    if Pm is not None:
+                        lo, P_lmi, alpha_lmi = trial, Pm, trial
+                        break
+                    hi = trial
             # absolute tolerance fixed up front: a relative one never terminates when
             # nothing is feasible and hi shrinks towards lo = 0
             tol_abs = rtol * alpha_sup
@@ -789,6 +832,7 @@ def largest_certifiable_box(vertices_of_scale: Callable[[float], Sequence[np.nda
     if not s_max > 0:
         raise ValueError("s_max must be positive")
     history = []
+    lmis: dict = {}  # one LMI per vertex count and size, its vertices updated per trial (one canonicalization)
 
     def attempt(sv: float) -> RobustCertificate | None:
         mats = _robust_setup(vertices_of_scale(sv))
@@ -798,7 +842,13 @@ def largest_certifiable_box(vertices_of_scale: Callable[[float], Sequence[np.nda
         if -max(sig) <= alpha_min:
             return None
         s = balancing(sum(np.abs(V) for V in mats))
-        lmi = _DecayLMI([_to_balanced(V, s) for V in mats], p_max)
+        balanced = [_to_balanced(V, s) for V in mats]
+        key = (len(balanced), balanced[0].shape[0])
+        if key in lmis:
+            lmi = lmis[key]
+            lmi.update(balanced)
+        else:
+            lmi = lmis[key] = _DecayLMI(balanced, p_max, vertex_parameters=True)
         log = _SolveLog()
         Pb = lmi.max_margin(alpha_min, log)
         if Pb is None:

@@ -12,16 +12,20 @@ from ._firmware import firmware_sources
 from ._host import (
            FLOAT_BOUND,
            HOST_TOLERANCE,
+           ORACLE_WINDOW,
            SUMMED_FLOAT_BOUND,
            c_step,
            compile_host,
            float_bound,
            host_proof,
+           law_disagreement,
+           recording,
            relative_error,
            static_checks,
 )
 from ._target import TARGET_STEPS, TARGET_ULP_BOUND, target_proof, target_toolchain
 
-__all__ = ["ARM_FLAGS", "C_FLAGS", "FLOAT_BOUND", "HOST_TOLERANCE", "STEP_NAME", "SUMMED_FLOAT_BOUND", "TARGET_STEPS", "TARGET_ULP_BOUND",
-           "c_step", "compile_host", "firmware_sources", "flop_count", "float_bound", "generate_step", "host_proof", "relative_error",
+__all__ = ["ARM_FLAGS", "C_FLAGS", "FLOAT_BOUND", "HOST_TOLERANCE", "ORACLE_WINDOW", "STEP_NAME", "SUMMED_FLOAT_BOUND", "TARGET_STEPS", "TARGET_ULP_BOUND",
+           "c_step", "compile_host", "firmware_sources", "flop_count", "float_bound", "generate_step", "host_proof", "law_disagreement", "recording",
+           "relative_error",
            "static_checks", "step_function", "step_usage", "target_proof", "target_toolchain"]

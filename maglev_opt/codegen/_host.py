@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.sampled import simulate_sampled
-from ..model.sampled import ChannelLoops, ControlLaw, SampledLoop, VehicleLaw
+from ..model.sampled import ChannelLoops, ControlLaw, SampledLoop, VehicleLaw, step_samples
+from ..parallel import fork_map
 from ._c import C_FLAGS, STEP_NAME
 
 #: Relative agreement the double-precision C closed loop must reach with the Python discrete loop.
@@ -120,33 +121,89 @@ def relative_error(a, b) -> float:
     return float(np.max(np.max(np.abs(a - b), axis=0) / scale))
 
 
-def _python_step(law, dtype):
-    return lambda *args: law.step(*args, dtype=dtype)
+#: Samples at the start of every closed-loop run on which the per-sample Python law (``law.step``, the oracle) is
+#: compared bit for bit with the law evaluated at every sample at once (:func:`~maglev_opt.model.sampled.step_samples`).
+ORACLE_WINDOW = 300
+
+
+def recording(step):
+    """``step`` that keeps every call's (inputs, outputs), as ``step.calls``: what the C was given and gave back."""
+    calls = []
+
+    def run(*args):
+        out = step(*args)
+        calls.append((args, out))
+        return out
+
+    run.calls = calls
+    return run
+
+
+def _columns(values) -> np.ndarray:
+    """One argument or output of every recorded call as a (K, size) float array."""
+    return np.array([np.ravel(np.asarray(v, dtype=float)) for v in values])
+
+
+def law_disagreement(law: ControlLaw | VehicleLaw, calls, dtype) -> dict:
+    """The Python law at the inputs the C step was given at every sample of its run (``calls`` of :func:`recording`),
+    in ``dtype`` arithmetic, against what the C gave back.
+
+    ``relative_error`` is that of the C's (state_next, coil, sc) against the law's (:func:`relative_error`, worst
+    output); 0 means the C is the law at every sample it met, so its closed loop is the Python law's closed loop
+    sample for sample (both drive the same Python plant). The law at all samples at once is
+    :func:`~maglev_opt.model.sampled.step_samples`; the per-sample ``law.step`` (the oracle) is compared with it bit for
+    bit on the first :data:`ORACLE_WINDOW` samples.
+    """
+    n_args = len(calls[0][0])
+    args = [_columns([c[0][i] for c in calls]) for i in range(n_args)]
+    got = [_columns([c[1][i] for c in calls]) for i in range(3)]
+    expected = [np.asarray(e, dtype=float) for e in step_samples(law, args[0], args[1:], dtype)]
+    window = min(ORACLE_WINDOW, len(calls))
+    oracle = [_columns([law.step(*c[0], dtype=dtype)[i] for c in calls[:window]]) for i in range(3)]
+    return {"relative_error": max(relative_error(g, e) for g, e in zip(got, expected)),
+            "samples_differing": int(np.sum(np.any(np.hstack([g != e for g, e in zip(got, expected)]), axis=1))),
+            "oracle_window": window, "oracle_equal": all(np.array_equal(o, e[:window]) for o, e in zip(oracle, expected))}
 
 
 def host_proof(loop: SampledLoop | ChannelLoops, law: ControlLaw | VehicleLaw, scenarios: dict, source_dir: Path, build: Path) -> dict:
     """Both builds in closed loop against the Python discrete plant, scenario by scenario: ``loop`` is the module loop
-    of the module law, the channel loops side by side of the law of all modules (``loop.module_step``)."""
+    of the module law, the channel loops side by side of the law of all modules (``loop.module_step``).
+
+    Each build flies every scenario's whole horizon in closed loop; at every sample the Python law is evaluated at the
+    inputs the build was given (:func:`law_disagreement`: double against the float64 law, float against the float32
+    law). ``double_vs_python`` 0 means the double build's closed loop is the Python closed loop, sample for sample;
+    ``float_vs_python_double`` is the float build's closed loop against that one (float32 rounding, within
+    :func:`float_bound`).
+    """
     lib_double = compile_host(source_dir, "double", build)
     lib_float = compile_host(source_dir, "float", build)
-    step_d, step_f = (loop.module_step(c_step(lib, precision, law)) for lib, precision in ((lib_double, "double"), (lib_float, "float")))
-    py_d, py_f32 = (loop.module_step(_python_step(law, dtype)) for dtype in (np.float64, np.float32))
     rows = {}
-    worst, worst_float, worst_float32 = 0.0, 0.0, 0.0
-    for name, scenario in scenarios.items():
-        ref = simulate_sampled(loop, law, scenario, step=py_d)
-        c_run = simulate_sampled(loop, law, scenario, step=step_d)
-        f_run = simulate_sampled(loop, law, scenario, step=step_f)
-        f32 = simulate_sampled(loop, law, scenario, step=py_f32)
-        err = max(relative_error(c_run.y, ref.y), relative_error(c_run.commands, ref.commands))
-        ferr = max(relative_error(f_run.y, ref.y), relative_error(f_run.commands, ref.commands))
-        f32err = max(relative_error(f_run.commands, f32.commands), relative_error(f_run.y, f32.y))
+    worst, worst_float, worst_float32, oracle = 0.0, 0.0, 0.0, True
+    def fly(scenario):
+        runs, checks = {}, {}
+        for lib, precision, dtype in ((lib_double, "double", np.float64), (lib_float, "float", np.float32)):
+            step = recording(c_step(lib, precision, law))
+            runs[precision] = simulate_sampled(loop, law, scenario, step=loop.module_step(step))
+            checks[precision] = law_disagreement(law, step.calls, dtype)
+        return runs, checks
+
+    # Each scenario's flights and checks are independent of the others': on the cores (the libraries are loaded before
+    # the fork, so every worker runs the same compiled code).
+    for name, (runs, checks) in zip(scenarios, fork_map(fly, list(scenarios.values()))):
+        c_run, f_run = runs["double"], runs["float"]
+        err, f32err = checks["double"]["relative_error"], checks["float"]["relative_error"]
+        ferr = max(relative_error(f_run.y, c_run.y), relative_error(f_run.commands, c_run.commands))
         worst, worst_float, worst_float32 = max(worst, err), max(worst_float, ferr), max(worst_float32, f32err)
-        rows[name] = {"steps": len(ref.t) - 1, "double_vs_python": err, "float_vs_python_double": ferr,
-                      "float_vs_python_float32": f32err}
+        oracle = oracle and checks["double"]["oracle_equal"] and checks["float"]["oracle_equal"]
+        rows[name] = {"steps": len(c_run.t) - 1, "double_vs_python": err, "float_vs_python_double": ferr,
+                      "float_vs_python_float32": f32err, "samples_differing": checks["double"]["samples_differing"],
+                      "float32_samples_differing": checks["float"]["samples_differing"],
+                      "oracle_window": checks["double"]["oracle_window"],
+                      "oracle_equal": checks["double"]["oracle_equal"] and checks["float"]["oracle_equal"]}
     checks = static_checks(shutil.which("cc"), source_dir / "double" / f"{STEP_NAME}.c", C_FLAGS, build / "static")
     bound = float_bound(law)
-    passed = worst <= HOST_TOLERANCE and worst_float <= bound and checks["passed"]
+    passed = worst <= HOST_TOLERANCE and worst_float <= bound and oracle and checks["passed"]
     return {"status": "passed" if passed else "failed", "compiler": shutil.which("cc"), "flags": list(C_FLAGS), "static_checks": checks,
             "tolerance": HOST_TOLERANCE, "float_bound": bound, "max_relative_error": worst,
-            "float_max_relative_error": worst_float, "float_vs_float32_max_relative_error": worst_float32, "scenarios": rows}
+            "float_max_relative_error": worst_float, "float_vs_float32_max_relative_error": worst_float32,
+            "oracle_window": ORACLE_WINDOW, "oracle_equal": oracle, "scenarios": rows}

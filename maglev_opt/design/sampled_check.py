@@ -15,7 +15,7 @@ import numpy as np
 
 from ..analysis.check import Posing
 from ..analysis.responses import worksheet_scenarios
-from ..analysis.sampled import linear_sampled_outputs
+from ..analysis.sampled import LinearOutputs, linear_sampled_outputs
 from ..model.loop_model import loop_model
 from ..model.sampled import sampled_loop
 from ..model.uncertainty import UncertaintyBox, mode_models, model_set
@@ -71,33 +71,53 @@ def discrete_check(problem: Problem, gains, sample_rate_hz: float, crossover: fl
     the largest spectral radius over the models, strictly below 1. Peaks are at the samples of the unsaturated loop
     (the inter-sample excess is measured separately).
     """
+    figures = _model_figures(problem, gains, sample_rate_hz, crossover, scenario_horizon, nominal_only, channel)
+    return _worst_rows(problem, figures)
+
+
+def _model_figures(problem: Problem, gains, sample_rate_hz: float, crossover: float | None, scenario_horizon: float | None,
+                   nominal_only: bool, channel) -> list[tuple]:
+    """(spectral radius, margins, scenario peaks) of the sampled loop at each model of :func:`discrete_check`'s set, in
+    order (the nominal first); margins and peaks None where the loop is unstable."""
     model = loop_model(problem)
     ctrl = problem.section("controller")
     box = UncertaintyBox.from_uncertainty(problem.section("uncertainty"), coil_lag=model.structure.coil_lag)
     scenarios = worksheet_scenarios(problem)
-    worst: dict[LimitKey, tuple] = {}
-    radius, radius_model = 0.0, 0
     mode = None if channel is None else channel.mode
     factors = model_set(box) if mode is None else mode_models(box, mode.mass_factor, mode.passive_stiffness, mode.load_scale)
-    for i, (fm, fk, fi) in enumerate(factors[:1] if nominal_only else factors):
+    out = []
+    for fm, fk, fi in factors[:1] if nominal_only else factors:
         p = model.plant
         plant = dataclasses.replace(p, mass=p.mass * fm, stiffness=p.stiffness * fk, current_gain=p.current_gain * fi)
         loop = sampled_loop(model, sample_rate_hz, ctrl.computation_delay, plant=plant)
         law = digital_law(problem, gains, loop.period, crossover)
         rob, rho, _ = loop_margins(loop, law)
-        if rho >= radius:
-            radius, radius_model = rho, i
         if rho >= 1:
+            out.append((rho, None, None))
             continue
         peaks = {}
+        outputs = LinearOutputs(loop, law)  # built once for the model's scenarios and their sign patterns
         for name, sc in scenarios.items():
             horizon = None if scenario_horizon is None else min(scenario_horizon, sc.horizon)
             # A scenario's peak is the worst over its sign patterns (the combined scenario's worst signs).
-            ys = [linear_sampled_outputs(loop, law, s, horizon) for s in (sc, *sc.variants)]
+            ys = [outputs.of(s, horizon) for s in (sc, *sc.variants)]
             peaks[name] = {"peak_gap_error": max(float(np.max(np.abs(y[:, 0]))) for y in ys),
                            "peak_coil_current_linear": max(float(np.max(np.abs(y[:, 1]))) for y in ys),
                            # the held superconducting command's increment over one period
                            "peak_sc_ramp_rate": max(float(np.max(np.abs(np.diff(y[:, 2])))) for y in ys) / loop.period}
+        out.append((rho, rob, peaks))
+    return out
+
+
+def _worst_rows(problem: Problem, figures: list[tuple]) -> list[dict]:
+    """:func:`discrete_check`'s rows from the figures of its models (:func:`_model_figures`): worst model each."""
+    worst: dict[LimitKey, tuple] = {}
+    radius, radius_model = 0.0, 0
+    for i, (rho, rob, peaks) in enumerate(figures):
+        if rho >= radius:
+            radius, radius_model = rho, i
+        if rho >= 1:
+            continue
         for key, value, bound, sense, unit in limit_values(problem, rob, peaks):
             old = worst.get(key)
             if old is None or (value > old[1] if sense == "upper" else value < old[1]):
@@ -117,24 +137,29 @@ def continuous_check(problem: Problem, gains, mode=None) -> list[dict]:
 def channel_rate_sweep(problem: Problem, gains, crossover: float | None, rates=None, *, channel=None) -> dict:
     """One loop's margins, coil peak and every limit (every model of its set) against the sample rate; the lowest rate
     from which every rate of the sweep meets every limit. ``channel``: its loop, at its plant and models (default: the
-    module loop)."""
+    module loop). The rates are independent: they run on the cores (:func:`~maglev_opt.parallel.fork_map`)."""
+    from ..parallel import fork_map
+
     model = loop_model(problem)
     ctrl = problem.section("controller")
     step = worksheet_scenarios(problem)["step"]
-    rows = []
-    for fs in SWEEP_RATES_HZ if rates is None else rates:
+
+    def row(fs):
         loop = sampled_loop(model, fs, ctrl.computation_delay, plant=None if channel is None else channel.plant)
         law = digital_law(problem, gains, loop.period, crossover)
         rob, rho, _ = loop_margins(loop, law)
         coil = float(np.max(np.abs(linear_sampled_outputs(loop, law, step)[:, 1]))) if rho < 1 else None
-        limits = discrete_check(problem, gains, fs, crossover, channel=channel)
-        nominal = discrete_check(problem, gains, fs, crossover, nominal_only=True, channel=channel)
-        rows.append({"sample_rate_hz": fs, "spectral_radius": rho, "stable": rho < 1,
-                     **{k: rob.get(k) for k in ("Ms", "phase_margin", "delay_margin", "gain_margin_upper", "gain_margin_lower")},
-                     "peak_coil_step": coil, "limits_met": all(r["satisfied"] for r in limits),
-                     "failed": [r["name"] for r in limits if not r["satisfied"]],
-                     "limits_met_nominal": all(r["satisfied"] for r in nominal),
-                     "failed_nominal": [r["name"] for r in nominal if not r["satisfied"]]})
+        figures = _model_figures(problem, gains, fs, crossover, None, False, channel)
+        # the nominal model is the set's first: its rows are discrete_check(..., nominal_only=True)'s
+        limits, nominal = _worst_rows(problem, figures), _worst_rows(problem, figures[:1])
+        return {"sample_rate_hz": fs, "spectral_radius": rho, "stable": rho < 1,
+                **{k: rob.get(k) for k in ("Ms", "phase_margin", "delay_margin", "gain_margin_upper", "gain_margin_lower")},
+                "peak_coil_step": coil, "limits_met": all(r["satisfied"] for r in limits),
+                "failed": [r["name"] for r in limits if not r["satisfied"]],
+                "limits_met_nominal": all(r["satisfied"] for r in nominal),
+                "failed_nominal": [r["name"] for r in nominal if not r["satisfied"]]}
+
+    rows = fork_map(row, list(SWEEP_RATES_HZ if rates is None else rates))
     return _sweep_summary(rows, "margins and coil peak: nominal plant; limits: worst over every model of the set")
 
 

@@ -244,7 +244,7 @@ def figures(problem: Problem, gains: dict, *, car: bool = False) -> Figures:
     eig = np.linalg.eigvals(certified_loop(problem, model, design, built))
     margins, violated = {}, set()
     for ch, g in zip(design.channels, design.gains):
-        for c in Posing.of(problem, model=model, **ch.tuner_options).check(list(g)).limits:
+        for c in _checked(Posing.of(problem, model=model, **ch.tuner_options), list(g)).limits:
             key = c.key.replace(channel=ch.name) if len(design.channels) > 1 else c.key
             known = c.margin_to_bound is not None and math.isfinite(c.margin_to_bound)
             margins[key] = float(c.margin_to_bound) if known else (None if c.satisfied else -math.inf)
@@ -261,6 +261,27 @@ def figures(problem: Problem, gains: dict, *, car: bool = False) -> Figures:
                 if not c.satisfied:
                     violated.add(key)
     return Figures(float(-eig.real.max()), margins, frozenset(violated), car_margins=car_margins)
+
+
+#: The pure check's tables by what they were checked on: a moved value leaves most channels' posings as they were
+#: (a frame's spring moves no body channel's plant), and the nominal point's checks, made before the study forks its
+#: workers, are inherited by them (measured on the Transrapid: 20 channels at 144 points).
+_CHECKS: dict = {}
+
+
+def _checked(posing, gains: list):
+    """``posing.check(gains)``, once per distinct (posing, gains): keyed by their pickled bytes, which hold every number
+    the check reads (the loop model, the plant models, the limits); a posing that does not pickle is checked afresh."""
+    import hashlib
+    import pickle
+
+    try:
+        key = hashlib.sha256(pickle.dumps((posing, [float(v) for v in gains]), protocol=pickle.HIGHEST_PROTOCOL)).digest()
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return posing.check(gains)
+    if key not in _CHECKS:
+        _CHECKS[key] = posing.check(gains)
+    return _CHECKS[key]
 
 
 def _figures_or_failure(problem_of, gains, car: bool = False) -> Figures:

@@ -34,6 +34,7 @@ from ..design.sampled_check import SWEEP_RATES_HZ, continuous_check, sample_rate
 from ..design.sampled_tuning import sampled_tuning_design, tune_for_sampling
 from ..model.loop_model import loop_model
 from ..model.sampled import SAMPLED_OUTPUT_NAMES
+from ..parallel import fork_map
 from ..problem import Problem
 from ..results import channel_row, finite
 from ..vehicle import Controller
@@ -224,7 +225,7 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
     rho = digital.spectral_radius
     scenarios = worksheet_scenarios(problem)
     peaks, checks, diagnostics = _scenario_runs(digital, scenarios) if rho < 1 else ({}, {}, {})
-    car_block, car_rows, sampled = car_study(problem, digital.law) if rho < 1 and car and problem.mode != "worksheet" else ({}, [], None)
+    car_block, car_rows, flown = car_study(problem, digital.law) if rho < 1 and car and problem.mode != "worksheet" else ({}, [], None)
     lead = digital.loops[controller.lead]
     result = ExportResult(
         problem=problem.name, design=controller.design, gains=_per_channel(names, [d.gains for d in digital.loops]), sample_rate_hz=fs,
@@ -239,7 +240,7 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
         channels={ch.name: {"channel": ch.to_dict(), "gains": d.gains, "continuous": d.continuous, "discrete": d.discrete,
                             "spectral_radius": d.spectral_radius, "eigenvalues": d.eigenvalues, "limits": d.limits,
                             "law": d.law.to_dict()} for ch, d in zip(controller.channels, digital.loops)} if several else {})
-    _write_and_prove(problem, result, digital, scenarios, out_dir, proofs, car=sampled)
+    _write_and_prove(problem, result, digital, scenarios, out_dir, proofs, car=flown)
     return result
 
 
@@ -280,9 +281,10 @@ def _scenario_runs(digital: DigitalController, scenarios: dict) -> tuple[dict, d
             responses[name] = simulate_sampled(loop, law, sc)
             peaks[name] = _scenario_peaks(responses[name], simulate_sampled(loop, law.linear(), sc))
         return peaks, {name: _inter_sample_check(loop, responses[name]) for name in ("step", "gust") if name in responses}, {}
-    diagnostic = {name: _all_modules_peaks(digital, sc) for name, sc in scenarios.items()}
-    checks = {f"{ch.name}, step": _inter_sample_check(d.loop, simulate_sampled(d.loop, d.law, scenarios["step"]))
-              for ch, d in zip(digital.channels, digital.loops)}
+    # Every scenario and every channel's step independent of the others: on the cores (fork_map keeps their order).
+    diagnostic = dict(zip(scenarios, fork_map(lambda sc: _all_modules_peaks(digital, sc), list(scenarios.values()))))
+    checks = dict(zip((f"{ch.name}, step" for ch in digital.channels),
+                      fork_map(lambda d: _inter_sample_check(d.loop, simulate_sampled(d.loop, d.law, scenarios["step"])), list(digital.loops))))
     return {}, checks, {"all_channels_at_once": {
         "name": "diagnostic: all channels at once",
         "why": "the problem's scenarios on every channel coordinate at once (the rails get W^T (h, h, h, h), which no guideway "
@@ -361,8 +363,8 @@ def _write_and_prove(problem: Problem, result: ExportResult, digital: DigitalCon
             try:
                 result.host = host_proof(plant, law, scenarios, source_dir, build)
                 if car is not None and result.host.get("status") == "passed":
-                    result.host["car"] = car_host_proof(problem, car, digital.law, source_dir, build)
-                    if result.host["car"]["max_relative_error"] > HOST_TOLERANCE:
+                    result.host["car"] = car_host_proof(car, digital.law, source_dir, build)
+                    if result.host["car"]["max_relative_error"] > HOST_TOLERANCE or not result.host["car"]["oracle_equal"]:
                         result.host["status"] = "failed"
             except (RuntimeError, OSError) as exc:
                 result.host = {"status": "failed", "reason": str(exc)}

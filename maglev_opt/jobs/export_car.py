@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from ..codegen import HOST_TOLERANCE, c_step, compile_host, relative_error
+from ..codegen import HOST_TOLERANCE, c_step, compile_host, law_disagreement, recording
 from ..model.loop_model import loop_model
 from ..model.sampled import VehicleLaw
+from ..parallel import fork_map
 from ..problem import Problem
 from ..results import Limit, LimitKey, first_of_extreme
 from .anti_windup import anti_windup_scenario, saturating_step
@@ -32,6 +34,14 @@ CAR_UNITS = {"peak_gap_error": "m", "peak_coil_current": "A", "peak_coil_command
              "height_along_axis": "m", "speed": "m/s", "horizon": "s", "samples_at_or_beyond_limit": "1 (samples)",
              "small_signal": "1 (relative to the linear car's peak)", "t": "s", "gap_error": "m", "coil_command": "A",
              "sc_current": "A"}
+
+
+class FlownCar(NamedTuple):
+    """What :func:`car_study` flew the law on, for the C to fly the same (:func:`car_host_proof`)."""
+
+    car: object  # the sampled car (maglev_opt.vehicle.SampledCar)
+    scenarios: dict  # the physical scenarios, by name
+    plant: object  # the nonlinear magnets' operating point, or None (not flown nonlinear)
 
 
 def _car_run(car, law: VehicleLaw, scenario, plant=None, step=None):
@@ -90,9 +100,9 @@ def _car_limits(problem: Problem, model_name: str, entry: dict, scenario: str, n
     return rows
 
 
-def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> tuple[dict, list[dict], object]:
+def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> tuple[dict, list[dict], FlownCar]:
     """The exported law (every module's, :class:`~maglev_opt.model.sampled.VehicleLaw`) on the 12-module car (physics
-    mode): (the ``car`` block of controller.json, its limit rows, the sampled car).
+    mode): (the ``car`` block of controller.json, its limit rows, the car and scenarios it flew, :class:`FlownCar`).
 
     The physical scenarios of the vehicle stage (:func:`~maglev_opt.vehicle.nonlinear_vehicle_scenarios`): the gust on
     the car, the descent, the lateral gust and the guideway step passing under the car at ``ride.speed`` (module i meets
@@ -131,16 +141,20 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
     if plant is None:
         out["nonlinear_skipped"] = "the problem gives no operating point for the nonlinear magnets (plant.nominal_gap)" if nonlinear else "not requested"
     rows: list[dict] = []
-    for name, sc in scenarios.items():
-        out["scenarios"][name] = {}
-        for model_name, p in (("linear", None), ("nonlinear", plant)):
-            if model_name == "nonlinear" and p is None:
-                continue
-            run = _car_run(car, law, sc, p)
-            unsat = _car_run(car, law.linear(), sc, p) if np.any(np.abs(run.coil_command) >= law.coil_limit) else None
-            entry = _car_entry(car, law, run, unsat)
-            out["scenarios"][name][model_name] = entry
-            rows += _car_limits(problem, model_name, entry, name, None if p is None else float(p.gap))
+    flights = [(name, model_name, sc, p) for name, sc in scenarios.items() for model_name, p in (("linear", None), ("nonlinear", plant))
+               if not (model_name == "nonlinear" and p is None)]
+
+    def fly(flight):
+        _, _, sc, p = flight
+        run = _car_run(car, law, sc, p)
+        unsat = _car_run(car, law.linear(), sc, p) if np.any(np.abs(run.coil_command) >= law.coil_limit) else None
+        return run, unsat
+
+    # The flights are independent (a car, a law and a scenario each): on the cores, in order of the list.
+    for (name, model_name, _, p), (run, unsat) in zip(flights, fork_map(fly, flights)):
+        entry = _car_entry(car, law, run, unsat)
+        out["scenarios"].setdefault(name, {})[model_name] = entry
+        rows += _car_limits(problem, model_name, entry, name, None if p is None else float(p.gap))
     if plant is not None:
         small = scaled_scenario(step, CAR_SMALL_SIGNAL_SCALE)
         a, b = _car_run(car, law, small), _car_run(car, law, small, plant)
@@ -151,7 +165,7 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
         out["small_signal"] = {"scenario": small.name, "measure": "worst module, max |nonlinear - linear| / max |linear| at the samples",
                                **agree, "tolerance": AGREEMENT_TOLERANCE, "agrees": max(agree.values()) <= AGREEMENT_TOLERANCE}
         out["anti_windup"] = car_anti_windup(car, law, step, plant)
-    return out, rows, car
+    return out, rows, FlownCar(car, scenarios, plant)
 
 
 def car_anti_windup(car, law: VehicleLaw, step, plant) -> dict:
@@ -165,7 +179,7 @@ def car_anti_windup(car, law: VehicleLaw, step, plant) -> dict:
                             scaled_on="the linear sampled-data car (the nonlinear car's unsaturated command differs by the magnets' curvature)")}
     runs = {"anti_windup": dataclasses.replace(law, anti_windup=True), "no_anti_windup": dataclasses.replace(law, anti_windup=False),
             "unsaturated": law.linear()}
-    results = {name: _car_run(car, one, scenario, plant) for name, one in runs.items()}
+    results = dict(zip(runs, fork_map(lambda one: _car_run(car, one, scenario, plant), list(runs.values()))))  # independent runs
     module = int(np.argmax(np.max(np.abs(results["unsaturated"].coil_command), axis=0)))
     for name, r in results.items():
         g = r.gap_error[:, module]
@@ -180,24 +194,25 @@ def car_anti_windup(car, law: VehicleLaw, step, plant) -> dict:
     return out
 
 
-def car_host_proof(problem: Problem, car, law: VehicleLaw, source_dir: Path, build: Path) -> dict:
+def car_host_proof(flown: FlownCar, law: VehicleLaw, source_dir: Path, build: Path) -> dict:
     """The compiled double step (of ``law.c_law``, on every module as :meth:`VehicleLaw.on_modules` runs it) flown on
-    the car's passing step, against the Python law: on the linear sampled-data car and on the 12 nonlinear magnets
-    (the car's verdict is the Python law's: this shows the C is that law on the physical scenario too, in both cars)."""
-    from ..vehicle import nonlinear_vehicle_scenarios, vehicle_body
+    the car's passing step of :func:`car_study` (``flown``), on the linear sampled-data car and on the nonlinear magnets
+    when the study flew them; at every sample the Python law at the inputs the C was given
+    (:func:`~maglev_opt.codegen.law_disagreement`): 0 means the C's run is the Python law's, sample for sample (the car's
+    verdict is the Python law's: this shows the C is that law on the physical scenario too, in both cars)."""
+    library = compile_host(source_dir, "double", build)
+    step = flown.scenarios["step_passing"]
 
-    model = loop_model(problem)
-    step = nonlinear_vehicle_scenarios(problem, vehicle_body(problem, model.plant))["step_passing"]
-    compiled = law.on_modules(c_step(compile_host(source_dir, "double", build), "double", law.c_law))
+    def disagreement(plant=None) -> tuple[dict, int]:
+        compiled = recording(c_step(library, "double", law.c_law))
+        run = _car_run(flown.car, law, step, plant, step=law.on_modules(compiled))
+        return law_disagreement(law.c_law, compiled.calls, np.float64), int(len(run.t) - 1)
 
-    def disagreement(plant=None) -> tuple[float, int]:
-        ref, run = _car_run(car, law, step, plant), _car_run(car, law, step, plant, step=compiled)
-        return max(relative_error(run.coil_command, ref.coil_command), relative_error(run.sc_command, ref.sc_command),
-                   relative_error(run.gap_error, ref.gap_error)), int(len(ref.t) - 1)
-
-    err, steps = disagreement()
-    out = {"scenario": "step_passing", "steps": steps, "double_vs_python": err, "max_relative_error": err, "tolerance": HOST_TOLERANCE}
-    if model.plant.has_nonlinear_model:
-        nonlinear, _ = disagreement(model.plant)
-        out.update(nonlinear_double_vs_python=nonlinear, max_relative_error=max(err, nonlinear))
+    linear, steps = disagreement()
+    out = {"scenario": "step_passing", "steps": steps, "double_vs_python": linear["relative_error"],
+           "max_relative_error": linear["relative_error"], "oracle_equal": linear["oracle_equal"], "tolerance": HOST_TOLERANCE}
+    if flown.plant is not None:
+        nonlinear, _ = disagreement(flown.plant)
+        out.update(nonlinear_double_vs_python=nonlinear["relative_error"], max_relative_error=max(out["max_relative_error"], nonlinear["relative_error"]),
+                   oracle_equal=out["oracle_equal"] and nonlinear["oracle_equal"])
     return out

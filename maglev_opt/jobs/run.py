@@ -33,6 +33,7 @@ from ..results import finite
 from ..vehicle import Controller, channel_set
 from .analytic import analytic_study
 from .designs import channel_loops, resolve_design
+from .figure_jobs import FigureJobs
 from .run_result import (
     DESIGNS,
     INTERRUPTED,
@@ -51,7 +52,8 @@ from .tune import violations
 
 __all__ = ["DESIGNS", "NONLINEAR_SCENARIOS", "STAGES", "Progress", "RunSettings", "RunStudy", "StageRecord", "RunVerdict", "SweepOptions", "summary_units", "worksheet_slips"]
 
-#: ``figures(stage, result, figures_dir) -> [FigureRecord]``: draws what a stage produced.
+#: ``figures(stage, result, figures_dir) -> [drawing]``: what a stage produced, to draw; each drawing a call with no
+#: arguments that draws and returns its [FigureRecord] (:class:`~maglev_opt.jobs.figure_jobs.FigureJobs` runs them).
 StageFigures = Callable[[str, RunResult, Path], list]
 #: ``report(result, out_dir) -> path``: writes the page of a complete run.
 Report = Callable[[RunResult, Path], Path]
@@ -137,11 +139,15 @@ class RunSettings:
         The vehicle stage cross-checks the module's ride quality by Monte Carlo.
     nonlinear_scenarios
         The module scenarios the vehicle stage runs on the nonlinear magnet; ``()`` also skips the nonlinear car.
+    figures_in_background
+        Draw each stage's figures in a forked process beside the next stages (``jobs.figure_jobs``), collected in
+        stage order before the report; False draws them in this process as each stage ends (the same drawing).
     """
 
     stages: tuple[str, ...] | None = None  # None: every stage
     monte_carlo: bool = True
     nonlinear_scenarios: tuple[str, ...] = NONLINEAR_SCENARIOS
+    figures_in_background: bool = True
 
     def __post_init__(self):
         stages = STAGES if self.stages is None else self.stages
@@ -180,7 +186,8 @@ class RunStudy:
         self.sweep_options = sweep or SweepOptions()
         self.progress = progress or Progress(problem.name)
         self.progress.total = len(self.settings.stages)
-        self.draw = figures
+        self._drawings = figures
+        self.figures = None if figures is None else FigureJobs(background=self.settings.figures_in_background)
         self.report = report
         self.model = None  # the problem's LoopModel, set by the analytic stage
         self.designs: dict[str, Controller] = {}  # every design that exists, by name (DESIGNS)
@@ -214,10 +221,13 @@ class RunStudy:
                     self._stage(index, name, getattr(self, f"_{name}"))
                     self._checkpoint()
             except KeyboardInterrupt:
+                if self.figures is not None:
+                    self.figures.stop()
                 if not any(st.status == INTERRUPTED for st in self.result.stages.values()):  # between two stages
                     self._interrupted("", signal.SIGINT)
                 raise
             finally:
+                self._collect_figures(block=True)
                 self.result.seconds = time.perf_counter() - t0
                 self.result.verdict = RunVerdict.of(self.result.stages)
                 self.write_summary()
@@ -263,7 +273,9 @@ class RunStudy:
 
     def _checkpoint(self) -> None:
         """The finished stages' typed state, for ``--resume``: pickled atomically beside summary.json."""
-        state = {"digest": self.problem.digest(), "stages": dict(self.result.stages), "result": self.result,
+        # Figures still being drawn are not in the result yet: a resumed run draws those stages' figures again.
+        pending = self.figures.pending if self.figures is not None else ()
+        state = {"digest": self.problem.digest(), "stages": dict(self.result.stages), "result": self.result, "figures_pending": pending,
                  "designs": self.designs, "vehicle_only": self.vehicle_only, "model": self.model}
         path = self._checkpoint_path()
         tmp = path.with_name(path.name + ".tmp")
@@ -301,6 +313,10 @@ class RunStudy:
         self.result.verdict = RunVerdict("running", None, False)
         self.designs, self.vehicle_only = state["designs"], state["vehicle_only"]
         self.model = state["model"]
+        if self.figures is not None:
+            for name in state.get("figures_pending", ()):
+                if name in done:
+                    self.figures.submit(name, self._drawings(name, self.result, self.figures_dir))
         return done
 
     def _stage(self, index: int, name: str, body) -> None:
@@ -308,11 +324,11 @@ class RunStudy:
         self._running = name
         trace = None
         try:
-            with stage(name):  # drawing included: a figure half drawn is the stage interrupted
+            with stage(name):
                 status, message = body()
                 code = 1 if status == "failed" else 0
-                if self.draw is not None:
-                    self.result.figures += self.draw(name, self.result, self.figures_dir)
+                if self.figures is not None:  # drawn beside the next stages (FigureJobs), collected in stage order
+                    self.figures.submit(name, self._drawings(name, self.result, self.figures_dir))
         except MaglevError as exc:  # a design failure or bad stage input: data, with the partial result if any
             status, message, code = "failed", str(exc), exc.exit_code
             if getattr(exc, "result", None) is not None:
@@ -327,7 +343,24 @@ class RunStudy:
             trace = tuple(traceback.format_exc(limit=6).splitlines()[-12:])
         self._running = None
         self.result.stages[name] = StageRecord(status, message, code, self.progress.done(status, message), trace)
+        self._collect_figures(block=False)
         self.write_summary()
+
+    def _collect_figures(self, block: bool) -> None:
+        """The figures drawn so far into the result; a stage whose drawing raised becomes an error (exit 4), its
+        traceback in a file, and keeps every number it computed."""
+        if self.figures is None:
+            return
+        for name, outcome in self.figures.collect(block):
+            if not isinstance(outcome, Exception):
+                self.result.figures += outcome
+                continue
+            saved = save_traceback(outcome, self.out, f"traceback-{name}-figures.txt")
+            if getattr(outcome, "trace", "") and saved is not None:
+                saved.write_text(outcome.trace)
+            record = self.result.stages.get(name)
+            message = (f"drawing its figures failed: {outcome}" + (f" (traceback: {saved.name})" if saved else ""))
+            self.result.stages[name] = StageRecord("error", message, EXIT_INTERNAL, record.seconds if record else None, None)
 
     # ------------------------------------------------------------------ loops
     def _loop_model(self):

@@ -10,6 +10,38 @@ import casadi as ca
 
 from ..problem import PlantSpec
 
+#: Rail contact: a magnet whose air gap falls to this fraction of its nominal gap is on the rail. At 1 % of z0,
+#: K I^2 / z^2 is already 10^4 times the preload and nothing pulls the magnet back, yet a solver still resolves the approach.
+CONTACT = 0.01
+
+
+def magnet_force(magnet_constant, ampere_turns, gap):
+    """The lifting magnet's pull toward the rail, f = K I^2 / z^2 [N]: the one force law of the package.
+
+    Plain arithmetic, so it takes floats, numpy arrays (elementwise) and CasADi expressions alike.
+    """
+    return magnet_constant * ampere_turns**2 / gap**2
+
+
+def force_above_preload(preload, current_ratio, gap_ratio):
+    """f - F0 of a magnet held at its equilibrium by F0 = K I0^2 / z0^2, from r = (I / I0)(z0 / z): F0 (r^2 - 1).
+
+    :func:`magnet_force` with K = F0 z0^2 / I0^2, written as (r - 1)(r + 1) so that a small deviation loses no
+    digits to the cancellation of f and F0 (floats, numpy arrays and CasADi expressions alike).
+    """
+    r = current_ratio * gap_ratio
+    return preload * (r - 1) * (r + 1)
+
+
+def force_gap(gap, nominal_gap, maximum=None):
+    """The gap the force law is evaluated at: ``gap``, floored at half the contact gap (0.5 CONTACT z0).
+
+    A solver's trial step may overshoot the rail; below the floor the force stays finite, so that the contact event
+    (at CONTACT z0, above the floor) can still be located. ``maximum`` is the elementwise max of the caller's algebra
+    (``numpy.maximum``, ``casadi.fmax``; the builtin ``max`` for floats, the default).
+    """
+    return (maximum or max)(gap, 0.5 * CONTACT * nominal_gap)
+
 
 @cache
 def magnet_force_function() -> ca.Function:
@@ -17,7 +49,7 @@ def magnet_force_function() -> ca.Function:
     z = ca.SX.sym("gap")
     i = ca.SX.sym("ampere_turns")
     k = ca.SX.sym("magnet_constant")
-    return ca.Function("magnet_force", [z, i, k], [k * i**2 / z**2], ["gap", "ampere_turns", "magnet_constant"], ["force"])
+    return ca.Function("magnet_force", [z, i, k], [magnet_force(k, i, z)], ["gap", "ampere_turns", "magnet_constant"], ["force"])
 
 
 @cache

@@ -28,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, cached_property
 from typing import NamedTuple
 
 import casadi as ca
@@ -37,7 +37,7 @@ import numpy as np
 from ..linalg import expm_balanced
 from .closed_loop import INPUT_NAMES, OUTPUT_NAMES, LoopStructure, StateSpace
 from .loop_model import LoopModel
-from .magnet import OperatingPoint
+from .magnet import OperatingPoint, magnet_force
 
 #: The sampled loop's outputs: the continuous loop's first four. The superconducting ramp rate is not an
 #: output here: the held superconducting command changes once a period, so its rate is the increment over the
@@ -174,8 +174,7 @@ class ControlLaw:
 
     def step(self, x3, measurements, dtype=np.float64):
         """(x3_next, coil_command, sc_command) for one sample, in ``dtype`` arithmetic (float32 for the float build)."""
-        gap, velocity, acceleration = measurements
-        (state,), (coil,), (sc,) = step_terms(self, [dtype(x3)], [[dtype(gap), dtype(velocity), dtype(acceleration)]], dtype, _clip)
+        (state,), (coil,), (sc,) = _numeric_step(self, [x3], [measurements], dtype)
         return state, coil, sc
 
     def step_blocks(self, state, blocks, dtype=np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -345,13 +344,35 @@ def _coefficients(law, dtype):
 
 
 def _numeric_step(law, state, blocks, dtype):
-    args = [dtype(v) for v in state], [[dtype(v) for v in block] for block in blocks]
-    out = step_terms(law, *args, dtype, _clip)
+    # float64 in Python floats: the same IEEE double operations as numpy's scalars, a few times faster per operation
+    arithmetic = float if dtype is np.float64 else dtype
+    args = [arithmetic(v) for v in state], [[arithmetic(v) for v in block] for block in blocks]
+    out = step_terms(law, *args, arithmetic, _clip)
     return tuple(np.array(part, dtype=dtype) for part in out)
 
 
 def _clip(v, lo, hi):
     return min(max(v, lo), hi)
+
+
+def _clip_samples(v, lo, hi):
+    return np.minimum(np.maximum(v, lo), hi)  # min(max(v, lo), hi) elementwise
+
+
+def step_samples(law: ControlLaw | VehicleLaw, state, blocks, dtype=np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The step of ``law`` at K samples at once: ``state`` (K, ``law.signature.state``) and one (K, size) array per input
+    of ``law.signature`` -> (state_next, coil, sc), each (K, size) in ``dtype``.
+
+    :func:`step_terms` on arrays instead of scalars: each elementwise IEEE operation rounds as the scalar one, so row k
+    is :meth:`ControlLaw.step` / :meth:`VehicleLaw.step` at sample k bit for bit (the host proof checks that on a
+    window); it is not a closed loop (each row's state is given).
+    """
+    state = np.asarray(state, dtype=dtype)
+    K = state.shape[0]
+    state = state.reshape(K, -1)
+    columns = [[b[:, i] for i in range(b.shape[1])] for b in (np.asarray(b, dtype=dtype).reshape(K, -1) for b in blocks)]
+    out = step_terms(law, [state[:, j] for j in range(state.shape[1])], columns, dtype, _clip_samples)
+    return tuple(np.column_stack([np.broadcast_to(np.asarray(v, dtype=dtype), (K,)) for v in part]) for part in out)
 
 
 @dataclass(frozen=True)
@@ -495,7 +516,7 @@ class SampledLoop:
         coil = x[2] if self.model.structure.coil_lag else held[0]
         Ic = coil + held[1]
         d = x[0] - w[1]
-        return p.magnet_constant * (p.ampere_turns + Ic) ** 2 / (p.gap - d) ** 2 - p.force - (p.stiffness * d + p.current_gain * Ic)
+        return magnet_force(p.magnet_constant, p.ampere_turns + Ic, p.gap - d) - p.force - (p.stiffness * d + p.current_gain * Ic)
 
     def advance(self, x: np.ndarray, early: np.ndarray, late: np.ndarray, w: np.ndarray, slope: np.ndarray) -> np.ndarray:
         """The analog state one period later, exactly."""
@@ -580,20 +601,36 @@ class ChannelLoops:
     def controller_states(self) -> tuple[int]:
         return (len(self.loops),)
 
-    def _each(self, method: str, x: np.ndarray, commands: tuple, shared: tuple) -> np.ndarray:
-        """``method`` of every channel loop on its slice of the analog state and of the stacked commands."""
-        cuts = np.cumsum([0] + [lp.n_analog for lp in self.loops])
-        return np.concatenate([getattr(lp, method)(x[cuts[j]:cuts[j + 1]], *(c[2 * j:2 * j + 2] for c in commands), *shared)
-                               for j, lp in enumerate(self.loops)])
+    @cached_property
+    def _stacked(self) -> dict:
+        """Every channel loop's matrices side by side: block diagonal in the analog states and the commands (stacked
+        channel after channel), the scenario inputs shared. One product per signal and sample instead of one per channel."""
+        from scipy.linalg import block_diag
+
+        def diag(get):
+            return block_diag(*[get(lp) for lp in self.loops])
+
+        def shared(get):
+            return np.vstack([get(lp) for lp in self.loops])
+
+        return {"Cm": diag(lambda lp: lp.Cm), "Dm_u": diag(lambda lp: lp.Dm[:, :2]), "Dm_w": shared(lambda lp: lp.Dm[:, 2:]),
+                "Co": diag(lambda lp: lp.Co), "Do_u": diag(lambda lp: lp.Do[:, :2]), "Do_w": shared(lambda lp: lp.Do[:, 2:]),
+                "Phi": diag(lambda lp: lp.Phi), "Gamma_early": diag(lambda lp: lp.Gamma_early),
+                "Gamma_late": diag(lambda lp: lp.Gamma_late), "Gw_value": shared(lambda lp: lp.Gw_value),
+                "Gw_slope": shared(lambda lp: lp.Gw_slope)}
 
     def measure(self, x, held, w):
-        return self._each("measure", x, (held,), (w,))
+        """Every channel's :meth:`SampledLoop.measure` on its slice of the analog state and of the held commands."""
+        m = self._stacked
+        return m["Cm"] @ x + m["Dm_u"] @ held + m["Dm_w"] @ w
 
     def outputs(self, x, held, w):
-        return self._each("outputs", x, (held,), (w,))
+        m = self._stacked
+        return m["Co"] @ x + m["Do_u"] @ held + m["Do_w"] @ w
 
     def advance(self, x, early, late, w, slope):
-        return self._each("advance", x, (early, late), (w, slope))
+        m = self._stacked
+        return m["Phi"] @ x + m["Gamma_early"] @ early + m["Gamma_late"] @ late + m["Gw_value"] @ w + m["Gw_slope"] @ slope
 
     def module_step(self, step):
         """``step(state, gaps, velocities, accelerations) -> (state_next, coil, sc)`` of all modules as a step of the

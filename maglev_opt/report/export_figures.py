@@ -46,16 +46,17 @@ def anti_windup_step(runs: dict, coil_limit: float, length_unit: str, ampere_tur
     back-calculation, plain integration, and the law without saturation."""
     fig, (top, mid, bottom) = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     styles = {"anti_windup": ("tab:blue", "-"), "no_anti_windup": ("tab:red", "--"), "unsaturated": ("0.5", ":")}
+    per_metre, per_ampere_turn = from_si(1.0, LENGTH, length_unit), from_si(1.0, AMPERE_TURNS, ampere_turns_unit)  # one factor each
     for name, run in runs.items():
         color, ls = styles.get(name, ("k", "-"))
         t = np.asarray(run["t"])
         keep = t <= window
         ms = 1e3 * t[keep]
-        top.plot(ms, [from_si(v, LENGTH, length_unit) for v in np.asarray(run["gap_error"])[keep]], color=color, ls=ls, label=name.replace("_", " "))
-        mid.plot(ms, [from_si(v, AMPERE_TURNS, ampere_turns_unit) for v in np.asarray(run["coil_command"])[keep]], color=color, ls=ls)
-        bottom.plot(ms, [from_si(v, AMPERE_TURNS, ampere_turns_unit) for v in np.asarray(run["sc_current"])[keep]], color=color, ls=ls)
+        top.plot(ms, per_metre * np.asarray(run["gap_error"])[keep], color=color, ls=ls, label=name.replace("_", " "))
+        mid.plot(ms, per_ampere_turn * np.asarray(run["coil_command"])[keep], color=color, ls=ls)
+        bottom.plot(ms, per_ampere_turn * np.asarray(run["sc_current"])[keep], color=color, ls=ls)
     for sign in (1, -1):
-        mid.axhline(sign * from_si(coil_limit, AMPERE_TURNS, ampere_turns_unit), color="k", lw=0.8)
+        mid.axhline(sign * coil_limit * per_ampere_turn, color="k", lw=0.8)
     top.set_ylabel(f"gap error [{length_unit}]")
     mid.set_ylabel(f"coil command [{ampere_turns_unit}]")
     bottom.set_ylabel(f"superconducting [{ampere_turns_unit}]")

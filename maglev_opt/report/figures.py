@@ -299,18 +299,20 @@ def design_comparison(responses: dict, length_unit: str, ampere_turns_unit: str,
 
     names = [n for n in ("gust", "descent", "step", "combined") if any(n in r for r in responses.values())]
     fig, axes = plt.subplots(2, max(len(names), 1), figsize=(3.4 * max(len(names), 1), 6), squeeze=False)
-    limit = from_si(coil_limit, AMPERE_TURNS, ampere_turns_unit)
+    # One factor per unit (every one here is a plain multiple of SI): pint per sample cost seconds per figure.
+    per_metre, per_ampere_turn = from_si(1.0, LENGTH, length_unit), from_si(1.0, AMPERE_TURNS, ampere_turns_unit)
+    limit = coil_limit * per_ampere_turn
     for col, name in enumerate(names):
         peak = 0.0
         for label, by_scenario in responses.items():
             r = by_scenario.get(name)
             if r is None:
                 continue
-            gap = [from_si(v, LENGTH, length_unit) for v in r.output("gap_error")]
-            coil = [from_si(v, AMPERE_TURNS, ampere_turns_unit) for v in r.output("coil_ampere_turns")]
+            gap = per_metre * np.asarray(r.output("gap_error"), dtype=float)
+            coil = per_ampere_turn * np.asarray(r.output("coil_ampere_turns"), dtype=float)
             axes[0, col].plot(r.t, gap, color=_color(label), label=label)
             axes[1, col].plot(r.t, coil, color=_color(label), label=label)
-            peak = max(peak, max(abs(v) for v in coil))
+            peak = max(peak, float(np.abs(coil).max()))
         # The limit is drawn only where a response comes near it: far away it would flatten the curves.
         if peak > 0.5 * limit:
             for sign in (1, -1):

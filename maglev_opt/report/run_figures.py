@@ -1,12 +1,13 @@
 """The figures of ``maglev-opt run``, drawn from its typed result after each stage, and the run with its report.
 
-:class:`~maglev_opt.jobs.run.RunStudy` computes; it never draws. It calls :func:`stage_figures` after
-each stage (the caller passes it in, so the jobs layer does not depend on the report), and the figures
-are written as soon as their stage's numbers exist: an interrupted run keeps both.
+:class:`~maglev_opt.jobs.run.RunStudy` computes; it never draws. It takes :func:`stage_drawings` of each
+stage as the stage ends (the caller passes it in, so the jobs layer does not depend on the report) and draws them
+beside the next stages (:mod:`maglev_opt.jobs.figure_jobs`); the report is written when every drawing is in.
 """
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from ..problem import Problem
 from . import figures
 from .html import write_report
 
-__all__ = ["analytic_figures", "run_study", "stage_figures"]
+__all__ = ["analytic_figures", "run_study", "stage_drawings", "stage_figures"]
 
 
 def records(names: list[str], stage: str, captions: dict[str, str], sub: str = "") -> list[FigureRecord]:
@@ -103,15 +104,17 @@ def _robustness(result: RunResult, out: Path) -> list[FigureRecord]:
 
 
 def _vehicle(result: RunResult, out: Path) -> list[FigureRecord]:
+    return [r for design in (result.vehicle or {}) for r in _vehicle_design(result, out, design)]
+
+
+def _vehicle_design(result: RunResult, out: Path, design: str) -> list[FigureRecord]:
     from .vehicle_figures import write_all
 
-    found = []
-    for design, study in (result.vehicle or {}).items():
-        sub = "" if design == "analytic" else design
-        names = write_all(study, out / sub if sub else out)
-        captions = {Path(n).stem: f"Vehicle ({study.form}), {design} gains: {Path(n).stem.replace('_', ' ')}" for n in names}
-        found += records(names, "vehicle", captions, sub)
-    return found
+    study = result.vehicle[design]
+    sub = "" if design == "analytic" else design
+    names = write_all(study, out / sub if sub else out)
+    captions = {Path(n).stem: f"Vehicle ({study.form}), {design} gains: {Path(n).stem.replace('_', ' ')}" for n in names}
+    return records(names, "vehicle", captions, sub)
 
 
 def _sweep(result: RunResult, out: Path) -> list[FigureRecord]:
@@ -139,12 +142,21 @@ def _export(result: RunResult, out: Path) -> list[FigureRecord]:
 _DRAW = {"analytic": _analytic, "tune": _tune, "robustness": _robustness, "vehicle": _vehicle, "sweep": _sweep, "export": _export}
 
 
-def stage_figures(stage: str, result: RunResult, figures_dir: Path) -> list[FigureRecord]:
-    """Draw what ``stage`` produced into ``figures_dir`` (nothing when the stage left no result to draw)."""
+def stage_drawings(stage: str, result: RunResult, figures_dir: Path) -> list:
+    """The drawings of what ``stage`` produced, each a call that draws into ``figures_dir`` and returns its records:
+    one per design on the vehicle stage (they can be drawn side by side), one for every other stage; none when the
+    stage left no result to draw."""
     draw = _DRAW.get(stage)
     if draw is None or getattr(result, stage, None) is None:
         return []
-    return draw(result, Path(figures_dir))
+    if stage == "vehicle":
+        return [functools.partial(_vehicle_design, result, Path(figures_dir), design) for design in result.vehicle]
+    return [functools.partial(draw, result, Path(figures_dir))]
+
+
+def stage_figures(stage: str, result: RunResult, figures_dir: Path) -> list[FigureRecord]:
+    """Draw what ``stage`` produced into ``figures_dir``, in this process (nothing when the stage left no result to draw)."""
+    return [r for drawing in stage_drawings(stage, result, figures_dir) for r in drawing()]
 
 
 def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress=None,
@@ -176,4 +188,4 @@ def run_study(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = N
 def run_driver(problem: Problem, out_dir: Path, *, sweep: SweepOptions | None = None, progress=None,
                settings: RunSettings | None = None) -> RunStudy:
     """The run's driver with the report's figures and page attached (call ``.run()``)."""
-    return RunStudy(problem, out_dir, sweep=sweep, progress=progress, figures=stage_figures, report=write_report, settings=settings)
+    return RunStudy(problem, out_dir, sweep=sweep, progress=progress, figures=stage_drawings, report=write_report, settings=settings)

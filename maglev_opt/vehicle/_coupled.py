@@ -16,9 +16,8 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from ..model.closed_loop import OUTPUT_NAMES, LoopStructure, StateSpace, closed_loop_function
-
-OUT = {name: i for i, name in enumerate(OUTPUT_NAMES)}
+from ..model.closed_loop import LoopStructure, StateSpace
+from ._car import N_LOADS, CarParameters, LinearMagnets, car_equations
 
 
 def _blocks(mass_matrix: np.ndarray, axis_rows: np.ndarray, channels: np.ndarray) -> tuple | None:
@@ -98,11 +97,8 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
     carrier group, and the accelerations are eliminated block by block.
     """
     n_ch = n_modules if n_channels is None else n_channels
-    n_c = structure.n_states - 2  # controller states: all but the module's own x, v
-    n_loads = 2
     gains, loop = ca.SX.sym("gains", 4, n_ch), ca.SX.sym("loop", 3)
     magnet = ca.SX.sym("magnet", n_modules, 2)
-    Kz, KIc = magnet[:, 0], magnet[:, 1]
     if blocks is None:
         M = ca.SX.sym("mass_matrix", n_dof, n_dof)
         J = ca.SX.sym("axis_rows", n_modules, n_dof)
@@ -114,41 +110,12 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
         Wc = ca.SX.sym("channels", _pattern(channel_block, magnet_block))
     Kp = ca.SX.sym("passive_stiffness", n_dof, n_dof)
     Cp = ca.SX.sym("passive_damping", n_dof, n_dof)
-    L = ca.SX.sym("load_rows", n_dof, n_loads)
+    L = ca.SX.sym("load_rows", n_dof, N_LOADS)
     Rp = ca.SX.sym("passive_rail", n_dof, n_modules)
-    loop_fn = closed_loop_function(structure)
-
-    q, dq = ca.SX.sym("q", n_dof), ca.SX.sym("dq", n_dof)
-    xc = ca.SX.sym("xc", n_c * n_ch)
-    loads = ca.SX.sym("loads", n_loads)
-    g = ca.SX.sym("g", n_modules)
-    W = ca.SX.sym("W", n_dof)  # algebraic: q'' (acceleration feedback closes a loop through it)
-
-    # Across the rails: the fringing-field spring on the magnet-to-rail misalignment (body minus rail), with the
-    # eddy-current damping that keeps roll from ringing.
-    generalized = ca.mtimes(L, loads) - ca.mtimes(Kp, q) + ca.mtimes(Rp, g) - ca.mtimes(Cp, dq)
-    x_mod, v_mod, a_mod = ca.mtimes(J, q), ca.mtimes(J, dq), ca.mtimes(J, W)
-    ctrl_rates, coil_ch, sc_ch = [], [], []
-    for j in range(n_ch):
-        Ac, Bc, Cc, Dc = loop_fn(gains[:, j], ca.DM([1.0, 0.0, 0.0]), loop)
-        w = Wc[j, :]
-        X_j = ca.vertcat(ca.mtimes(w, x_mod), ca.mtimes(w, v_mod), xc[j * n_c:(j + 1) * n_c])
-        U_j = ca.vertcat(ca.mtimes(w, a_mod), ca.mtimes(w, g))
-        ctrl_rates.append((ca.mtimes(Ac, X_j) + ca.mtimes(Bc, U_j))[2:])
-        y_j = ca.mtimes(Cc, X_j) + ca.mtimes(Dc, U_j)
-        coil_ch.append(y_j[OUT["coil_ampere_turns"]])
-        sc_ch.append(y_j[OUT["sc_ampere_turns"]])
-    coils = ca.mtimes(Wc.T, ca.vertcat(*coil_ch))
-    scs = ca.mtimes(Wc.T, ca.vertcat(*sc_ch))
-    forces = Kz * (x_mod - g) + KIc * (coils + scs)  # along each magnet axis, linearized (elementwise)
-    generalized += ca.mtimes(J.T, forces)
-    gap_errors = g - x_mod
-    residual = ca.mtimes(M, W) - generalized
-    W_solved = -ca.solve(ca.jacobian(residual, W), ca.substitute(residual, W, ca.SX.zeros(n_dof)))
-    X = ca.vertcat(q, dq, xc)
-    U = ca.vertcat(loads, g)
-    xdot = ca.substitute(ca.vertcat(dq, W, *ctrl_rates), W, W_solved)
-    out = ca.substitute(ca.vertcat(q, gap_errors, coils, scs, W), W, W_solved)
+    car = car_equations(structure, CarParameters(gains, loop, M, J, Wc, Kp, Cp, L, Rp), LinearMagnets(magnet), n_modules, n_dof, n_ch)
+    s = car.signals
+    xdot, out = car.explicit(car.xdot, ca.vertcat(s["q"], s["gap_errors"], s["coil_command"], s["sc"], car.W))
+    X, U = car.X, car.U
     mats = [ca.jacobian(xdot, X), ca.jacobian(xdot, U), ca.jacobian(out, X), ca.jacobian(out, U)]
     mats = [ca.substitute(Mx, ca.vertcat(X, U), ca.SX.zeros(X.numel() + U.numel())) for Mx in mats]
     return ca.Function("coupled_vehicle", [gains, loop, magnet, M, J, Kp, Cp, L, Wc, Rp], mats,

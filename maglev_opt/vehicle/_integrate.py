@@ -6,7 +6,8 @@ inputs, one segment at a time (the inputs have kinks, or jumps, at the breakpoin
 the samples with how the run ended (:class:`Trajectory`):
 
 * rail contact (a gap falls to ``CONTACT`` x z0) and drop (a gap opens to 2 z0) are terminal events; the run ends
-  on the located event, the last sample;
+  on the located event, the last sample, and says which event fired and for which gap (``Trajectory.event``,
+  ``Trajectory.event_gap``);
 * a stiff solver with Radau as its fallback: a method that raises (LSODA's dense output can straddle an event it
   cannot bracket on a runaway) or gives up (``status < 0``) hands the segment to the next; when every method
   gives up the run ends there, a failure, with the samples the last one returned;
@@ -24,7 +25,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.integrate
 
-CONTACT = 0.01  # gap / z0 below which the magnet is taken to be on the rail
+from ..model.magnet import CONTACT  # noqa: F401 - the drivers' contact gap (gap / z0), re-exported for the simulators
+
 FALLBACK = "Radau"  # the method that takes over a segment the chosen one fails on
 
 
@@ -89,6 +91,12 @@ class Trajectory:
     failure: str  # why the run stopped early without contact or drop ("" if it did not)
     on_event: bool  # the last sample is the located contact or drop
     rhs_calls: int
+    event_gap: int | None = None  # the gap (0-based, in ``gaps``' order) whose contact or drop fired; None without one
+
+    @property
+    def event(self) -> str:
+        """Which terminal event ended the run: "contact", "drop", or "" (the horizon or a failure)."""
+        return "contact" if self.crashed else "drop" if self.dropped else ""
 
     def inputs(self, j: int) -> np.ndarray:
         """Sample j's inputs: right-continuous at the segment ends (a step met at t_i is under the module at t_i),
@@ -212,6 +220,7 @@ def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.nda
     X = np.asarray(x0, dtype=float)
     ts, Xs, seg_of = [np.array([0.0])], [X[None, :]], [np.array([0])]
     crashed = dropped = on_event = False
+    event_gap = None
     failure = ""
     for k, seg in enumerate(segments):
         current[0] = seg
@@ -244,6 +253,11 @@ def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.nda
             break
         if sol.status == 1:
             crashed, dropped, t_end, X_end = terminal_event(sol)
+            # whose event: each gap against its own z0, as the events are (the smallest gap is another magnet's
+            # where the nominal gaps differ)
+            at_event = np.atleast_1d(gaps(X_end, seg.at(t_end)))
+            margin = at_event - CONTACT * z0 if crashed else 2 * z0 - at_event
+            event_gap = int(np.argmin(np.broadcast_to(margin, at_event.shape)))
             keep = sol.t < t_end  # the run stops on the located event: no sample at or after it
             ts += [sol.t[keep], np.array([t_end])]
             Xs += [sol.y.T[keep], X_end[None, :]]
@@ -259,4 +273,4 @@ def integrate(rhs: Callable, jac: Callable, gaps: Callable, segments, x0: np.nda
     if failure:
         failure = _diagnosis(failure, t, Xa, finite, budget.t, last_state[0], state_names)
     on_event = on_event and bool(finite[-1])
-    return Trajectory(t[finite], Xa[finite], segs[finite], segments, crashed, dropped, failure, on_event, budget.calls)
+    return Trajectory(t[finite], Xa[finite], segs[finite], segments, crashed, dropped, failure, on_event, budget.calls, event_gap)

@@ -15,8 +15,8 @@ import numpy as np
 
 from ..analysis.responses import Scenario
 from ..model.closed_loop import OUTPUT_NAMES, LoopStructure, closed_loop_function
-from ..model.magnet import OperatingPoint
-from ._integrate import CONTACT, integrate, linear_segments
+from ..model.magnet import CONTACT, OperatingPoint, force_gap, magnet_force  # noqa: F401 - CONTACT re-exported
+from ._integrate import integrate, linear_segments
 
 OUT = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 NONLINEAR_UNITS = {"min_gap": "m", "min_gap_time": "s", "peak_coil_current": "A", "peak_gap_error": "m",
@@ -102,7 +102,8 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     def acceleration(gap, coil0, sc0, Fd):
         """The algebraic loop m a = F(z, I(a)) - F0 + Fd, with I affine in a: a quadratic on the unsaturated branch."""
         I1 = I0 + coil0 + sc0
-        alpha, beta, gamma = K * d * d / gap**2, 2 * K * I1 * d / gap**2 - m, K * I1**2 / gap**2 - F0 + Fd
+        per = magnet_force(K, 1.0, gap)  # K / z^2: the force law's coefficient of I^2 at this gap
+        alpha, beta, gamma = per * d * d, 2 * per * I1 * d - m, per * I1**2 - F0 + Fd
         disc = beta * beta - 4 * alpha * gamma
         if disc >= 0 and beta < 0:
             a = 2 * gamma / (-beta + math.sqrt(disc))  # the root that continues the linearization
@@ -112,17 +113,16 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
         # Saturated: the coil no longer depends on a; the superconductor's share may (it does not in practice).
         coil = math.copysign(coil_limit, coil0 + d_coil * (-gamma / beta if beta else 0.0))
         I2 = I0 + coil + sc0
-        a = (K * I2**2 / gap**2 - F0 + Fd) / m
+        a = (magnet_force(K, I2, gap) - F0 + Fd) / m
         for _ in range(20):
             if d_sc == 0:
                 break
-            a = (K * (I2 + d_sc * a) ** 2 / gap**2 - F0 + Fd) / m
+            a = (magnet_force(K, I2 + d_sc * a, gap) - F0 + Fd) / m
         return a, coil
 
     def arguments(X, u):
         Fd, g = float(u[0]), float(u[1])  # Python floats: the scalar algebra here is most of the run time
-        # Trial steps may overshoot contact; keep the force finite there so the contact event can locate it.
-        gap = max(z0 + g - X[0], 0.5 * CONTACT * z0)
+        gap = force_gap(z0 + g - X[0], z0)
         return gap, Cc[coil_row] @ X + Dc[coil_row, 1] * g, Cc[sc_row] @ X + Dc[sc_row, 1] * g, Fd
 
     def solve_acceleration(X, u):

@@ -24,7 +24,10 @@ command (the fringing-field spring acts on the magnet-to-rail misalignment: K_p 
 :class:`~maglev_opt.vehicle.VehicleBody`). It is solved by Newton's method on that 5-dimensional residual
 to machine precision (|dq''| below 1e-13 of its scale, at most 50 iterations, else the run stops with a failure);
 without feedthrough (coil lag or sensor filter present) q'' is explicit and no iteration runs.
-The solver's Jacobian is analytic (the implicit-function derivative of that solve).
+
+The equations are written once, in :mod:`._car` (the linear car of :func:`~maglev_opt.vehicle.coupled_vehicle` is the
+same wiring with the linearized magnets); the solver's Jacobian is CasADi's, of those equations (through the
+implicit-function theorem on the acceleration loop where it is algebraic).
 """
 
 from __future__ import annotations
@@ -33,18 +36,19 @@ import time
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
+import casadi as ca
 import numpy as np
+import scipy.sparse
 
 from ..analysis.responses import Scenario, simulate
-from ..model.closed_loop import OUTPUT_NAMES, LoopStructure
+from ..model.closed_loop import BufferedFunction, LoopStructure
 from ..model.magnet import OperatingPoint
+from ._car import CarParameters, Magnets, car_equations
 from ._geometry import VehicleBody
-from ._integrate import CONTACT, RunStopped, Segment, integrate, linear_segments
-from ._nonlinear import controller_matrices
+from ._integrate import RunStopped, Segment, integrate, linear_segments
 from ._passing import passing_step
 from ._scenarios import vehicle_scenarios
 
-OUT = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 LOAD_NAMES = ("Fz", "Fy")
 NONLINEAR_VEHICLE_UNITS = {
     "min_gap": "m", "min_gap_time": "s", "peak_gap_error": "m", "final_gap_error": "m", "peak_coil_current": "A",
@@ -106,8 +110,46 @@ def input_segments(scenario, n_modules: int) -> list[Segment]:
     return linear_segments(scenario.times, values)
 
 
+def _numeric(a) -> ca.DM:
+    """A car matrix as a CasADi constant without its zeros (the car's Jacobian keeps the carriers' sparsity)."""
+    return ca.sparsify(ca.DM(np.atleast_2d(np.asarray(a, dtype=float))))
+
+
+class _Compiled:
+    """A Function of the car evaluated on owned buffers (:class:`~maglev_opt.model.closed_loop.BufferedFunction`);
+    each output comes back as a numpy array of its own shape (a column as 1-D), or a scipy CSC matrix (``sparse``)."""
+
+    def __init__(self, inputs, outputs):
+        function = ca.Function("car", inputs, outputs)
+        self.function = BufferedFunction(function)
+        # (shape, CCS row indices, column pointers, dense triplet, whether the nonzeros already are the dense column)
+        self._layout = []
+        for i in range(len(outputs)):
+            sp = function.sparsity_out(i)
+            rows, cols = sp.get_triplet()
+            self._layout.append((sp.shape, np.asarray(sp.row()), np.asarray(sp.colind()), (np.asarray(rows, int), np.asarray(cols, int)),
+                                 sp.size2() == 1 and sp.is_dense()))
+
+    def __call__(self, *args, sparse: bool = False) -> list:
+        out = []
+        for values, (shape, row, colind, triplet, dense_column) in zip(self.function(*args), self._layout):
+            if sparse:
+                out.append(scipy.sparse.csc_matrix((values, row, colind), shape=shape))
+            elif dense_column:
+                out.append(values)
+            else:
+                full = np.zeros(shape)
+                full[triplet] = values
+                out.append(full[:, 0] if shape[1] == 1 else full)
+        return out
+
+
 class NonlinearVehicleModel:
-    """The right-hand side, its analytic Jacobian and the module signals of the nonlinear vehicle (see the module docstring).
+    """The right-hand side, its Jacobian and the module signals of the nonlinear vehicle (see the module docstring).
+
+    The equations are the one car of :mod:`._car` with the magnets' force law (:class:`~maglev_opt.vehicle._car.Magnets`),
+    compiled for this car's numbers: ``rhs`` and ``jacobians`` are CasADi Functions of (X, u), the Jacobian sparse
+    by construction (a carrier's states only see its own magnets and channels).
 
     States X = (q, q', controller states of channel 1, 2, ...) in the order of
     :func:`~maglev_opt.vehicle.coupled_vehicle`; inputs u = (Fz, Fy, g_1..g_n), all deviations from the equilibrium.
@@ -131,101 +173,54 @@ class NonlinearVehicleModel:
         N = 2 * n_dof + n_ch * n_c
         self.n_modules, self.n_dof, self.n_channels, self.n_states = n_mod, n_dof, n_ch, N
         self.J, self.channels, self.coil_limit = J, Wc, float(coil_limit)
-        self.M = np.asarray(body.mass_matrix, dtype=float)
-        self.Kp, self.Cp = np.asarray(body.passive_stiffness, dtype=float), np.asarray(body.passive_damping, dtype=float)
-        self.Rp = np.asarray(body.passive_rail, dtype=float)  # the spring pulls toward the rail, not toward inertial space
-        self.L = np.asarray(body.load_rows, dtype=float)
         # Each module: its share of the problem's magnet at its own gap and the loop's ampere-turns, so its
         # F0 s_i/n, Kz_i and KIc_i are the linear model's body.magnets.
         self.z0 = np.array([m.gap for m in body.layout.magnets], dtype=float)
         self.I0 = float(plant.ampere_turns)
-        # K_i, taken as F_i z0_i^2 / I0^2 (the same to round-off) so the preload cancels exactly at the equilibrium.
         self.F_m = float(plant.force) / body.layout.n_lifting * body.current_shares
-        self.K_m = self.F_m * self.z0**2 / self.I0**2
-        # Newton's tolerance: 1e-13 of the larger of |q''| and the preload's acceleration of the body.
-        self._a_ref = float(np.sum(self.F_m)) / float(np.max(np.diag(self.M)))
-        self._M_inv = np.linalg.inv(self.M)
-        # Controller channel j: X_j = S_j X, with S_j's first rows w_j J on q and on q', then its own states.
-        G_x, G_a, G_g = np.zeros((n_ch * n_c, N)), np.zeros((n_ch * n_c, n_dof)), np.zeros((n_ch * n_c, n_mod))
-        H = {k: (np.zeros((n_ch, N)), np.zeros((n_ch, n_dof)), np.zeros((n_ch, n_mod))) for k in ("coil", "sc")}
-        rows = {"coil": OUT["coil_ampere_turns"], "sc": OUT["sc_ampere_turns"]}
-        for j in range(n_ch):
-            Ac, Bc, Cc, Dc = controller_matrices(structure, per_channel[j], loop)
-            w = Wc[j]
-            wJ = w @ J
-            S = np.zeros((n_c + 2, N))
-            S[0, :n_dof] = wJ
-            S[1, n_dof:2 * n_dof] = wJ
-            S[2:, 2 * n_dof + j * n_c:2 * n_dof + (j + 1) * n_c] = np.eye(n_c)
-            block = slice(j * n_c, (j + 1) * n_c)
-            G_x[block] = (Ac @ S)[2:]
-            G_a[block] = np.outer(Bc[2:, 0], wJ)
-            G_g[block] = np.outer(Bc[2:, 1], w)
-            for k, r in rows.items():
-                H[k][0][j] = Cc[r] @ S
-                H[k][1][j] = Dc[r, 0] * wJ
-                H[k][2][j] = Dc[r, 1] * w
-        self.G_x, self.G_a, self.G_g = G_x, G_a, G_g
-        # Module shares: channels.T @ (channel outputs), affine in X, q'' and g.
-        self.coil_x, self.coil_a, self.coil_g = (Wc.T @ m for m in H["coil"])
-        self.sc_x, self.sc_a, self.sc_g = (Wc.T @ m for m in H["sc"])
-        self.algebraic = bool(np.any(self.coil_a) or np.any(self.sc_a))
+        self.K_m = self.F_m * self.z0**2 / self.I0**2  # K_i = F_i z0_i^2 / I0^2: the preload cancels exactly at rest
+        # Newton's tolerance (the algebraic loop): 1e-13 of the larger of |q''| and the preload's acceleration of the body.
+        self._a_ref = float(np.sum(self.F_m)) / float(np.max(np.diag(body.mass_matrix)))
+        params = CarParameters(ca.DM(per_channel.T), ca.DM(np.asarray(loop, dtype=float)), *(_numeric(a) for a in (
+            body.mass_matrix, J, Wc, body.passive_stiffness, body.passive_damping, body.load_rows, body.passive_rail)))
+        car = car_equations(structure, params, Magnets(ca.DM(self.F_m), ca.DM(self.z0), self.I0, self.coil_limit), n_mod, n_dof, n_ch)
+        X, U, W, sig = car.X, car.U, car.W, car.signals
+        signals = ca.vertcat(sig["gap"], sig["coil"], sig["coil_command"], sig["sc"])
+        # The accelerometers reach the coil command straight through (no coil lag, no sensor filter): q'' then solves
+        # an algebraic loop through the clipped coil and the force law, iterated by Newton's method (_newton).
+        self.algebraic = bool(ca.depends_on(ca.vertcat(sig["coil_command"], sig["sc"]), W))
+        # Evaluated on owned numpy buffers (CasADi's FunctionBuffer): a plain call converts its arguments, 30-70 us
+        # against the evaluation's 1-2 us, and the integrator calls these thousands of times a run.
+        if self.algebraic:
+            self._residual = _Compiled([X, U, W], [car.residual, ca.jacobian(car.residual, W)])
+            parts = [car.xdot, car.residual]
+            self._parts = _Compiled([X, U, W], [ca.jacobian(e, v) for e in parts for v in (X, U, W)])
+            self._xdot = _Compiled([X, U, W], [car.xdot])
+            self._signals = _Compiled([X, U, W], [signals])
+        else:
+            xdot, solved_signals, acceleration = car.explicit(car.xdot, signals, W)
+            self._rhs = _Compiled([X, U], [xdot])
+            self._jac = _Compiled([X, U], [ca.jacobian(xdot, X), ca.jacobian(xdot, U)])
+            self._signals = _Compiled([X, U], [solved_signals, acceleration])
         self.state_names = (body.dof_names + tuple(f"d{d}" for d in body.dof_names)
                             + tuple(f"{s}_{c + 1}" for c in range(n_ch) for s in structure.state_names[2:]))
         self.newton_iterations = 0  # total over all solves (diagnostic)
 
-    # ----------------------------------------------------------------- the algebraic loop and the forces
-    def _solve(self, X: np.ndarray, u: np.ndarray, full: bool = True):
-        """q'' and (when ``full``) every module's raw gap, clipped coil, sc, force, dF/dgap, dF/dI and unsaturated flag."""
-        nd = self.n_dof
-        q, dq = X[:nd], X[nd:2 * nd]
-        loads, g = u[:len(LOAD_NAMES)], u[len(LOAD_NAMES):]
-        raw_gap = self.z0 + g - self.J @ q
-        # Trial steps may overshoot contact; keep the force finite there so the contact event can locate it.
-        floor = 0.5 * CONTACT * self.z0
-        gap = np.maximum(raw_gap, floor)
-        coil0 = self.coil_x @ X + self.coil_g @ g
-        sc0 = self.sc_x @ X + self.sc_g @ g
-        base = self.L @ loads - self.Kp @ q + self.Rp @ g - self.Cp @ dq
-
-        def forces(W):
-            command = coil0 + self.coil_a @ W
-            coil = np.minimum(np.maximum(command, -self.coil_limit), self.coil_limit)
-            sc = sc0 + self.sc_a @ W
-            current = self.I0 + coil + sc
-            r = current / self.I0 * (self.z0 / gap)
-            # F - F0/n = F0/n (r^2 - 1), r = (I / I0)(z0 / gap): no cancellation for small deviations.
-            return command, coil, sc, self.F_m * (r - 1) * (r + 1), current
-
-        at_zero = forces(np.zeros(nd))
-        W = self._M_inv @ (base + self.J.T @ at_zero[3])
-        if self.algebraic:
-            W = self._newton(W, forces, base, gap)
-        if not full:
-            return W
-        command, coil, sc, F_dev, current = forces(W) if self.algebraic else at_zero
-        unsat = np.abs(command) < self.coil_limit
-        F_nl = self.K_m * current**2 / gap**2
-        dF_dgap = np.where(raw_gap > floor, -2 * F_nl / gap, 0.0)
-        dF_dI = 2 * self.K_m * current / gap**2
-        return W, raw_gap, coil, sc, F_nl, dF_dgap, dF_dI, unsat
-
-    def _newton(self, W0: np.ndarray, forces, base: np.ndarray, gap: np.ndarray) -> np.ndarray:
-        """q'' solving M q'' = base + J^T F(q''): Newton's method, then, if it did not converge, Newton with backtracking on |R|.
+    # ----------------------------------------------------------------- the algebraic loop
+    def _newton(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """q'' solving the car's residual R(X, u, q'') = 0: Newton's method, then, if it did not converge, Newton with
+        backtracking on |R|.
 
         At the coil's clip the residual has a kink, where full Newton steps can cycle between the saturated and
         unsaturated pieces (a guideway step on an ideal loop saturates at once); the damped pass cannot cycle.
         """
         def residual(W):
-            return self.M @ W - base - self.J.T @ forces(W)[3]
+            return self._residual(X, u, W)[0]
 
         for damped in (False, True):
-            W, R = W0, residual(W0)
+            W = np.zeros(self.n_dof)
             for _ in range(50):
-                command, coil, sc, F_dev, current = forces(W)
-                unsat = np.abs(command) < self.coil_limit
-                dF_dI = 2 * self.K_m * current / gap**2
-                dR = self.M - self.J.T @ ((dF_dI * unsat)[:, None] * self.coil_a + dF_dI[:, None] * self.sc_a)
+                R, dR = self._residual(X, u, W)
                 step = np.linalg.solve(dR, R)
                 lam = 1.0
                 if damped:
@@ -234,7 +229,6 @@ class NonlinearVehicleModel:
                         lam *= 0.5
                     lam = max(lam, 1e-8)
                 W = W - lam * step
-                R = residual(W)
                 self.newton_iterations += 1
                 if lam * np.abs(step).max() <= 1e-13 * max(self._a_ref, float(np.abs(W).max())):
                     return W
@@ -242,46 +236,31 @@ class NonlinearVehicleModel:
                                     "with or without backtracking")
 
     def rhs(self, X: np.ndarray, u: np.ndarray) -> np.ndarray:
-        W = self._solve(X, u, full=False)
-        nd = self.n_dof
-        return np.concatenate([X[nd:2 * nd], W, self.G_x @ X + self.G_a @ W + self.G_g @ u[len(LOAD_NAMES):]])
+        if self.algebraic:
+            return self._xdot(X, u, self._newton(X, u))[0]
+        return self._rhs(X, u)[0]
 
-    def jacobians(self, X: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(d rhs / dX, d rhs / du), analytic: q'' by the implicit-function theorem on its residual (exact up to round-off)."""
-        W, raw_gap, coil, sc, F_nl, dF_dgap, dF_dI, unsat = self._solve(X, u)
-        nd, N, nL = self.n_dof, self.n_states, len(LOAD_NAMES)
-        # dI/dX, dI/dW, dI/dg per module: clipped coil (derivative 0 when saturated) plus the superconducting share.
-        dI_dX = unsat[:, None] * self.coil_x + self.sc_x
-        dI_dW = unsat[:, None] * self.coil_a + self.sc_a
-        dI_dg = unsat[:, None] * self.coil_g + self.sc_g
-        dgap_dX = np.zeros((self.n_modules, N))
-        dgap_dX[:, :nd] = -self.J
-        dF_dX = dF_dgap[:, None] * dgap_dX + dF_dI[:, None] * dI_dX
-        dF_dg = np.diag(dF_dgap) + dF_dI[:, None] * dI_dg
-        # R(W, X, u) = M W - L loads + Kp q - Rp g + Cp q' - J^T (F - F0/n) = 0
-        dR_dW = self.M - self.J.T @ (dF_dI[:, None] * dI_dW)
-        dR_dX = -self.J.T @ dF_dX
-        dR_dX[:, :nd] += self.Kp
-        dR_dX[:, nd:2 * nd] += self.Cp
-        dR_du = np.hstack([-self.L, -self.J.T @ dF_dg - self.Rp])
-        dW_dX = -np.linalg.solve(dR_dW, dR_dX)
-        dW_du = -np.linalg.solve(dR_dW, dR_du)
-        A = np.zeros((N, N))
-        A[:nd, nd:2 * nd] = np.eye(nd)
-        A[nd:2 * nd] = dW_dX
-        A[2 * nd:] = self.G_x + self.G_a @ dW_dX
-        B = np.zeros((N, nL + self.n_modules))
-        B[nd:2 * nd] = dW_du
-        B[2 * nd:] = self.G_a @ dW_du
-        B[2 * nd:, nL:] += self.G_g
-        return A, B
+    def jacobians(self, X: np.ndarray, u: np.ndarray, sparse: bool = False):
+        """(d rhs / dX, d rhs / du): CasADi's, of the car's equations (exact up to round-off); q'' of an algebraic loop
+        by the implicit-function theorem on its residual. ``sparse``: scipy CSC matrices (for a sparse stiff solver)."""
+        if self.algebraic:
+            W = self._newton(X, u)
+            fX, fU, fW, RX, RU, RW = self._parts(X, u, W)
+            A = fX - fW @ np.linalg.solve(RW, RX)
+            B = fU - fW @ np.linalg.solve(RW, RU)
+            return (scipy.sparse.csc_matrix(A), scipy.sparse.csc_matrix(B)) if sparse else (A, B)
+        return self._jac(X, u, sparse=sparse)
 
     def signals(self, X: np.ndarray, u: np.ndarray) -> dict:
         """Per-module gap (unclamped), control-coil ampere-turns (clipped), its unclipped command, superconducting share; q''."""
-        W, raw_gap, coil, sc, *_ = self._solve(X, u)
-        g = u[len(LOAD_NAMES):]
-        command = self.coil_x @ X + self.coil_g @ g + self.coil_a @ W
-        return {"gap": raw_gap, "coil": coil, "coil_command": command, "sc": sc, "acceleration": W}
+        n = self.n_modules
+        if self.algebraic:
+            W = self._newton(X, u)
+            values, = self._signals(X, u, W)
+        else:
+            values, W = self._signals(X, u)
+        gap, coil, command, sc = (values[k * n:(k + 1) * n] for k in range(4))
+        return {"gap": gap, "coil": coil, "coil_command": command, "sc": sc, "acceleration": W}
 
 
 @dataclass(frozen=True)
@@ -338,7 +317,7 @@ class NonlinearVehicleResult:
 
 def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: OperatingPoint, loop, body: VehicleBody,
                                scenario: Scenario | GuidewaySteps, coil_limit: float, *, channels=None, samples: int = 2000,
-                               max_step: float = 0.02, rtol: float = 1e-7, atol: float = 1e-10, max_calls: int = 200_000,
+                               max_step: float = 0.02, rtol: float = 1e-7, atol: float = 1e-9, max_calls: int = 200_000,
                                method: str = "LSODA") -> NonlinearVehicleResult:
     """Simulate the coupled vehicle on the nonlinear magnets from its equilibrium (see the module docstring).
 
@@ -361,7 +340,10 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
     samples
         Output samples over the horizon (each input segment gets its share, its end included).
     max_step, rtol, atol
-        solve_ivp's settings; atol applies to every state (m, rad, and the controller's m s, A).
+        solve_ivp's settings; atol applies to every state (m, rad, and the controller's m s, A). 1e-9: the states
+        a symmetric input leaves at zero carry rounding, which a tighter atol makes the solver resolve (measured on
+        the worksheet car's descent: 25,235 evaluations at 1e-10, 1,873 at 1e-9; the peak gap error moves 3e-9 of
+        itself).
     max_calls
         Budget of right-hand-side evaluations (a count, never the wall clock: the verdict is the same on any machine
         and under any load); a run that exceeds it stops there, recorded as a failure with what was simulated.
@@ -385,10 +367,7 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
     gap, coil, sc = (np.array([s[k] for s in signals]).reshape(len(t), n) for k in ("gap", "coil", "sc"))
     failed_module = None
     if run.on_event:
-        # the module whose event fired, each against its own z0 as the events are (the smallest gap is another
-        # module's where the nominal gaps differ)
-        margin = gap[-1] - CONTACT * z0 if run.crashed else 2 * z0 - gap[-1]
-        failed_module = int(np.argmin(margin)) + 1
+        failed_module = run.event_gap + 1  # the module whose event fired (the driver names it)
         if run.crashed:
             gap[-1, failed_module - 1] = 0.0  # on the rail (as the single module reports it): the event located contact
     i_min = np.argmin(gap, axis=0)

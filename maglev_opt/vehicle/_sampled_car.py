@@ -23,13 +23,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from ..linalg import expm_balanced
-from ..model.closed_loop import LoopStructure
-from ..model.magnet import OperatingPoint
+from ..model.closed_loop import BufferedFunction, LoopStructure
+from ..model.magnet import CONTACT, OperatingPoint, force_above_preload, force_gap
 from ._geometry import VehicleBody
-from ._nonlinear import CONTACT
 from ._nonlinear_vehicle import LOAD_NAMES, input_segments
 
 SAMPLED_CAR_UNITS = {"gap_error": "m", "coil": "A", "sc": "A", "coil_command": "A", "sc_ramp_rate": "A/s", "t": "s",
@@ -158,6 +158,14 @@ class SampledCar:
             self._cache[key] = E
         return E
 
+    def force_slope_columns(self, h: float) -> np.ndarray:
+        """The columns of :meth:`propagator` ``(h)`` that the force correction's slope multiplies (its last ones; cached)."""
+        key = ("force slope", float(h))
+        E = self._cache.get(key)
+        if E is None:
+            E = self._cache[key] = np.ascontiguousarray(self.propagator(h)[:, -self.car.B_f.shape[1]:])
+        return E
+
 
 def sampled_car(structure: LoopStructure, loop, body: VehicleBody, sample_rate_hz: float, computation_delay: int) -> SampledCar:
     """The car of :func:`analog_car` sampled at ``sample_rate_hz``; the transport delay ``loop[2]`` split as
@@ -246,19 +254,23 @@ class _Magnets:
         self.z0, self.I0 = car.nominal_gaps, float(plant.ampere_turns)
         # K_i = F_i z0_i^2 / I0^2: the preload cancels at the equilibrium, as _nonlinear_vehicle
         self.F_m = float(plant.force) / car.n_lifting * car.shares
+        self._J, self._nd = car.J, car.J.shape[1]
+        # correction() runs dozens of times a sample: compiled for this car's numbers and evaluated on owned buffers
+        # (numpy's small-array calls cost 25 us an evaluation, 23 s of the worksheet's 4 kHz export; this, 3 us)
+        nd, n = self._nd, car.n_modules
+        x, u, w = ca.SX.sym("x", car.n_states), ca.SX.sym("u", 2 * n), ca.SX.sym("w", len(LOAD_NAMES) + n)
+        J, z0, Kz, KIc = (ca.DM(np.asarray(a, dtype=float)) for a in (car.J, self.z0, car.magnet[:, 0], car.magnet[:, 1]))
+        d = ca.mtimes(J, x[:nd]) - w[len(LOAD_NAMES):]
+        Ic = (x[2 * nd:2 * nd + n] if car.coil_lag else u[:n]) + u[n:]  # AnalogCar.coil
+        gap = force_gap(z0 - d, z0, ca.fmax)
+        departure = force_above_preload(ca.DM(self.F_m), (self.I0 + Ic) / self.I0, z0 / gap) - (Kz * d + KIc * Ic)
+        self._correction = BufferedFunction(ca.Function("magnet_correction", [x, u, w], [departure]))
 
     def gaps(self, x, w):
-        nd = self.car.J.shape[1]
-        return self.z0 + w[len(LOAD_NAMES):] - self.car.J @ x[:nd]
+        return self.z0 + w[len(LOAD_NAMES):] - self._J @ x[:self._nd]
 
     def correction(self, x, u, w):
-        c, nd, n = self.car, self.car.J.shape[1], self.car.n_modules
-        d = c.J @ x[:nd] - w[len(LOAD_NAMES):]
-        Ic = c.coil(x, u) + u[n:]
-        gap = np.maximum(self.z0 - d, 0.5 * CONTACT * self.z0)
-        r = (self.I0 + Ic) / self.I0 * (self.z0 / gap)
-        Kz, KIc = c.magnet[:, 0], c.magnet[:, 1]
-        return self.F_m * (r - 1) * (r + 1) - (Kz * d + KIc * Ic)
+        return self._correction(x, u, w)[0]
 
 
 def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: int, plant: OperatingPoint | None = None,
@@ -327,21 +339,9 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
             if magnets is None:
                 x = sc.propagator(b - a) @ np.concatenate([x, u, w0, zero_f, s, zero_f])
             else:
-                h = (b - a) / substeps
-                E = sc.propagator(h)
-                for j in range(substeps):
-                    wj = w0 + s * (j * h)
-                    f0 = magnets.correction(x, u, wj)
-                    base = np.concatenate([x, u, wj, f0])
-                    x1 = E @ np.concatenate([base, s, zero_f])
-                    for _ in range(2):
-                        f1 = magnets.correction(x1, u, wj + s * h)
-                        x1 = E @ np.concatenate([base, s, (f1 - f0) / h])
-                    x = x1
-                    gap_now = magnets.gaps(x, wj + s * h)
-                    if np.any(gap_now <= CONTACT * magnets.z0):  # each module at its own nominal gap
-                        contact, failed = float(a + (j + 1) * h), int(np.argmin(gap_now - CONTACT * magnets.z0)) + 1
-                        break
+                x, hit = _magnet_piece(sc, magnets, x, u, w0, s, b - a, substeps)
+                if hit is not None:
+                    contact, failed = float(a + hit[0]), hit[1]
             if contact is not None:
                 break
             observe(x, u, _input_right(segments, b)[0])  # the right limit: a step arriving at b is under the module
@@ -354,3 +354,34 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
     return SampledCarResponse(scenario.name, ts, xs, gaps, coils, scs, ccmd, scmd, peak_gap, peak_coil, magnets is not None,
                               None if magnets is None else magnets.z0)
 
+
+def _magnet_piece(sc: SampledCar, magnets: _Magnets, x: np.ndarray, u: np.ndarray, w0: np.ndarray, s: np.ndarray, length: float,
+                  substeps: int):
+    """One piece of the nonlinear car (command ``u`` held, inputs w0 + s tau): ``substeps`` sub-pieces of the exponential
+    trapezoidal rule. Returns (x at the piece's end, None), or (x, (time into the piece, module)) when a module's gap
+    reaches CONTACT x its nominal gap at the end of a sub-piece (the run stops there).
+
+    Each sub-piece: the predictor x1 = E [x, u, w, f0, s, 0] (the force correction f0 held), then twice the corrector
+    with f linear from f0 to f(x1): E [x, u, w, f0, s, (f1 - f0) / h], which is the predictor plus the force slope's
+    columns of E times (f1 - f0) / h (E is linear in the slope: one small product instead of the whole again).
+    """
+    h = length / substeps
+    E, E_slope = sc.propagator(h), sc.force_slope_columns(h)
+    zero_f = np.zeros(E_slope.shape[1])
+    threshold = CONTACT * magnets.z0  # each module at its own nominal gap
+    ramp = bool(s.any())  # held inputs (a step, a constant load): w0 + 0 tau is w0, bit for bit
+    wj = w_end = w0
+    for j in range(substeps):
+        if ramp:
+            wj = w0 + s * (j * h)
+            w_end = wj + s * h
+        f0 = magnets.correction(x, u, wj)
+        predicted = E @ np.concatenate([x, u, wj, f0, s, zero_f])
+        x1 = predicted
+        for _ in range(2):
+            x1 = predicted + E_slope @ ((magnets.correction(x1, u, w_end) - f0) / h)
+        x = x1
+        gap_now = magnets.gaps(x, w_end)
+        if (gap_now <= threshold).any():
+            return x, ((j + 1) * h, int(np.argmin(gap_now - threshold)) + 1)
+    return x, None

@@ -110,8 +110,8 @@ def test_an_exhausted_budget_is_a_failure_with_the_segments_completed(setup, whi
     full = SIMULATORS[which](setup, scenario)
     assert full.passed
     # 20 evaluations stop in the first segment; the second budget in the second (measured: the module's first
-    # segment takes 400-800 evaluations, the car's 200-400).
-    for calls, completed in ((20, 0.0), ({"module": 800, "car": 400}[which], scenario.times[1])):
+    # segment takes 400-800 evaluations of its 800+; the car's 409 of 622).
+    for calls, completed in ((20, 0.0), ({"module": 800, "car": 500}[which], scenario.times[1])):
         r = SIMULATORS[which](setup, scenario, max_calls=calls)
         assert not r.passed and not r.crashed and not r.dropped
         assert f"did not finish in {calls} right-hand-side evaluations" in r.failure

@@ -1,0 +1,94 @@
+"""Issue #30's goal table: a whole study in seconds, each row measured in this run as a whole process on this machine.
+
+Rows, in the issue's order: the ``make run`` study (median of ``repeats`` whole processes) and, from the same runs'
+summary.json, its vehicle stage and its certificate + robustness + analytic stages; the export stage at 4 kHz; the
+Transrapid study; the vehicle stage on 32 magnets and 8 frames against the worksheet's 12 modules (``bench.py``'s
+vehicle section, one run each); ``make test`` and ``make test-fast`` on the machine's cores.
+
+``python benchmarks/study_bench.py`` prints the table (``SKIP_LONG=1`` leaves out the Transrapid study and the two
+test suites, which take minutes). Nothing passes or fails here: the closing note of issue #30 quotes the table, and
+a row not met blocks the issue.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+WORKSHEET = ROOT / "problems" / "worksheet.toml"
+TRANSRAPID = ROOT / "problems" / "transrapid.toml"
+
+__all__ = ["goal_rows"]
+
+
+def _cli() -> list[str]:
+    script = Path(sys.executable).with_name("maglev-opt")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "maglev_opt.cli.main"]
+
+
+def _timed(argv: list[str], ok=(0, 1)) -> float:
+    t0 = time.perf_counter()
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, env=os.environ.copy())
+    seconds = time.perf_counter() - t0
+    if done.returncode not in ok:
+        raise RuntimeError(f"{' '.join(map(str, argv))} exited {done.returncode}: {done.stderr.decode(errors='replace')[-400:]}")
+    return seconds
+
+
+def _stages(out: Path) -> dict:
+    return {name: stage.get("seconds") or 0.0 for name, stage in json.loads((out / "summary.json").read_text())["stages"].items()}
+
+
+def _row(what: str, seconds: float, goal: float, detail: str = "") -> tuple[str, str, str, bool]:
+    return what, f"{seconds:.3g}" + (f" ({detail})" if detail else ""), f"<= {goal:g}", seconds <= goal
+
+
+def goal_rows(repeats: int = 3) -> list[tuple[str, str, str, bool]]:
+    """(what, measured, goal, met) in the issue's order."""
+    rows = []
+    runs = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as d:
+            seconds = _timed([*_cli(), "run", str(WORKSHEET), "--out", d, "--quiet"])
+            runs.append((seconds, _stages(Path(d))))
+    study = statistics.median(s for s, _ in runs)
+    rows.append(_row("maglev-opt run problems/worksheet.toml, whole process [s]", study, 30, f"median of {repeats}"))
+    vehicle = statistics.median(st["vehicle"] for _, st in runs)
+    rows.append(_row("  its vehicle stage [s]", vehicle, 8))
+    three = statistics.median(st["certificate"] + st["robustness"] + st["analytic"] for _, st in runs)
+    rows.append(_row("  its certificate + robustness + analytic stages [s]", three, 5))
+    with tempfile.TemporaryDirectory() as d:
+        _timed([*_cli(), "run", str(WORKSHEET), "--set", 'controller.sample_rate="4 kHz"', "--out", d, "--quiet"])
+        rows.append(_row("export stage at 4 kHz (run with controller.sample_rate) [s]", _stages(Path(d))["export"], 60))
+    if not os.environ.get("SKIP_LONG"):
+        with tempfile.TemporaryDirectory() as d:
+            seconds = _timed([*_cli(), "run", str(TRANSRAPID), "--out", d, "--quiet"])
+            stages = ", ".join(f"{k} {v:.0f}" for k, v in _stages(Path(d)).items() if v >= 1)
+            rows.append(_row("maglev-opt run problems/transrapid.toml, whole process [s]", seconds, 300, stages))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench import vehicle_figures
+
+    ratio = vehicle_figures()["ratio of the stages (goal: at most 3)"]
+    rows.append(_row("vehicle stage, 32 magnets on 8 frames against the 12 modules [ratio]", ratio, 3))
+    if not os.environ.get("SKIP_LONG"):
+        cores = os.cpu_count() or 1
+        for target, goal in (("test", 480), ("test-fast", 120)):
+            seconds = _timed(["make", "-s", target], ok=(0,))
+            rows.append(_row(f"make {target} on {cores} cores [s]", seconds, goal))
+    return rows
+
+
+def main() -> None:
+    for what, measured, goal, met in goal_rows():
+        print(f"  {what:<78} {measured:>28}   goal {goal:<8} {'met' if met else 'NOT MET'}")
+
+
+if __name__ == "__main__":
+    main()
