@@ -50,10 +50,12 @@ def finite(obj):
     return obj
 
 
-def first_of_extreme(values, largest: bool = True, rel: float = 1e-9) -> int:
+def first_of_extreme(values, largest: bool = True, rel: float = 1e-7) -> int:
     """The first index whose value is within ``rel`` (relative) of the largest (or smallest) of ``values``: mirror-image
-    modules tie to rounding (1e-16 to 1e-12), and a limit names the first of them on every run, not whichever rounding
-    favours. A limit's value is still the extreme itself (the value at this index is within ``rel`` of it)."""
+    modules tie to rounding (1e-16 to 3e-9: the passing step's lone steps are the exponential's action, whose
+    rounding differs between two inputs), and a limit names the first of them on every run, not whichever rounding
+    favours. 1e-7 lies a decade and a half above that rounding and below any difference a limit's printed digits show.
+    A limit's value is still the extreme itself (the value at this index is within ``rel`` of it)."""
     v = np.asarray(values, dtype=float)
     best = float(v.max() if largest else v.min())
     near = v >= best - rel * abs(best) if largest else v <= best + rel * abs(best)

@@ -366,8 +366,9 @@ def summary_differences(fresh: dict, reference: dict) -> list[str]:
 
 
 #: Reference problems whose whole run is too long for the suite, and what checks their committed results instead.
-LONG_RUNS = {"transrapid": "its run took 37 min (2197 s on 2 cores, 31 min of it the export of 20 channels: their sampled "
-                           "tuning and the sampled car); tests/reference/test_committed_transrapid.py checks the committed results"}
+LONG_RUNS = {"transrapid": "its run takes 4 min (232 s on 2 cores, 119 s of it the export of 20 channels: their sampled "
+                           "tuning, the sampled car and the C's proofs); tests/reference/test_committed_transrapid.py checks the "
+                           "committed results"}
 
 
 def _reference_problems():

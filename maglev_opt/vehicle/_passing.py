@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-import scipy.linalg
 
+from ..linalg import balance, expm_balanced
 from ..model.closed_loop import StateSpace
 
 
@@ -87,7 +87,8 @@ def _action(system: StateSpace, u: np.ndarray, h: float, x: np.ndarray) -> np.nd
     n = system.A.shape[0]
     M = np.zeros((n + 1, n + 1))
     M[:n, :n], M[:n, n] = system.A, system.B @ u
-    return expm_multiply(M * h, np.append(x, 1.0))[:n]
+    balanced, scale = balance(M * h)  # as _Step's exponential: in balanced coordinates, mapped back exactly
+    return (scale * expm_multiply(balanced, np.append(x, 1.0) / scale))[:n]
 
 
 #: Samples advanced per matrix product in :func:`passing_step`: x_{k+j} = Phi^j x_k + S_j u for j = 1..BLOCK at once.
@@ -105,7 +106,9 @@ class _Step:
         n, m = system.B.shape
         M = np.zeros((n + m, n + m))
         M[:n, :n], M[:n, n:] = system.A, system.B
-        F = scipy.linalg.expm(M * h)
+        # balanced: the inputs' columns and the states differ by orders of magnitude, and the plain exponential of the
+        # augmented matrix lost 7 digits on the Transrapid car (mirror modules 2e-7 apart, a still magnet's coil 3e-4 A)
+        F = expm_balanced(M * h)
         self.Phi, self.G = F[:n, :n], F[:n, n:]
         self.powers, self.sums = [self.Phi], [self.G]
 
