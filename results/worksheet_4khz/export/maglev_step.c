@@ -371,7 +371,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a48=(a48-a54);
   a54=(a46*a48);
   a17=(a17+a54);
-  a54=1.4946297995058401e+06;
+  a54=1.4946297995058196e+06;
   a04=(a51*a04);
   a06=(a47*a06);
   a04=(a04+a06);
@@ -399,7 +399,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=(a04+a15);
   a16=(a08*a16);
   a04=(a04+a16);
-  a16=4.1658488307368249e-02;
+  a16=4.1658488307382682e-02;
   a18=(a51*a18);
   a20=(a47*a20);
   a18=(a18+a20);
@@ -425,7 +425,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=(a18+a30);
   a16=(a16*a18);
   a04=(a04-a16);
-  a16=4.3385741201378437e-04;
+  a16=4.3385741201408496e-04;
   a19=(a51*a19);
   a32=(a47*a32);
   a19=(a19+a32);
@@ -464,7 +464,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a41=(a41+a39);
   a39=(a46*a48);
   a41=(a41+a39);
-  a39=-1.4946297995058401e+06;
+  a39=-1.4946297995058196e+06;
   a38=(a39*a04);
   a41=(a41+a38);
   a41=casadi_fmax(a41,a16);
@@ -477,7 +477,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a37=-1.5370555941052706e+05;
   a36=(a37*a48);
   a38=(a38+a36);
-  a36=3.0367081640753581e+05;
+  a36=3.0367081640753162e+05;
   a35=(a36*a04);
   a38=(a38+a35);
   a38=casadi_fmax(a38,a16);
@@ -489,7 +489,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a35=(a35+a34);
   a34=(a37*a48);
   a35=(a35+a34);
-  a34=-3.0367081640753581e+05;
+  a34=-3.0367081640753162e+05;
   a33=(a34*a04);
   a35=(a35+a33);
   a35=casadi_fmax(a35,a16);
@@ -502,7 +502,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a32=-7.6852779705263529e+04;
   a18=(a32*a48);
   a33=(a33+a18);
-  a18=1.5183540820376790e+05;
+  a18=1.5183540820376581e+05;
   a30=(a18*a04);
   a33=(a33+a30);
   a33=casadi_fmax(a33,a16);
@@ -514,7 +514,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a30=(a30+a29);
   a29=(a32*a48);
   a30=(a30+a29);
-  a29=-1.5183540820376790e+05;
+  a29=-1.5183540820376581e+05;
   a28=(a29*a04);
   a30=(a30+a28);
   a30=casadi_fmax(a30,a16);
@@ -656,7 +656,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a45=(a02+a45);
   if (res[0]!=0) res[0][2]=a45;
   a45=arg[0]? arg[0][3] : 0;
-  a53=2.7595226530650059e-02;
+  a53=2.7595226530648050e-02;
   a52=(a51*a17);
   a50=(a47*a41);
   a52=(a52+a50);
@@ -680,7 +680,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a52=(a52+a09);
   a08=(a08*a05);
   a52=(a52+a08);
-  a08=3.0654123334343731e+06;
+  a08=3.0654123334343308e+06;
   a52=(a52/a08);
   a53=(a53*a52);
   a53=(a45+a53);
@@ -711,7 +711,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a02=(a02+a42);
   a42=(a46*a02);
   a05=(a05+a42);
-  a42=1.3797613265325030e-02;
+  a42=1.3797613265324025e-02;
   a42=(a42*a52);
   a45=(a45+a42);
   a42=(a54*a45);
