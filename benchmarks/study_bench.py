@@ -34,12 +34,18 @@ def _cli() -> list[str]:
 
 
 def _timed(argv: list[str], ok=(0, 1)) -> float:
+    seconds, code, tail = _run(argv)
+    if code not in ok:
+        raise RuntimeError(f"{' '.join(map(str, argv))} exited {code}: {tail}")
+    return seconds
+
+
+def _run(argv: list[str]) -> tuple[float, int, str]:
+    """(seconds, exit code, the output's last lines) of a whole process."""
     t0 = time.perf_counter()
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, env=os.environ.copy())
-    seconds = time.perf_counter() - t0
-    if done.returncode not in ok:
-        raise RuntimeError(f"{' '.join(map(str, argv))} exited {done.returncode}: {done.stderr.decode(errors='replace')[-400:]}")
-    return seconds
+    tail = (done.stdout + done.stderr).decode(errors="replace").strip().splitlines()[-3:]
+    return time.perf_counter() - t0, done.returncode, " | ".join(tail)
 
 
 def _stages(out: Path) -> dict:
@@ -50,9 +56,9 @@ def _row(what: str, seconds: float, goal: float, detail: str = "") -> tuple[str,
     return what, f"{seconds:.3g}" + (f" ({detail})" if detail else ""), f"<= {goal:g}", seconds <= goal
 
 
-def goal_rows(repeats: int = 3) -> list[tuple[str, str, str, bool]]:
-    """(what, measured, goal, met) in the issue's order."""
-    rows = []
+def goal_rows(repeats: int = 3, show=None) -> list[tuple[str, str, str, bool]]:
+    """(what, measured, goal, met) in the issue's order; ``show(row)`` is called on each as soon as it is measured."""
+    rows = _Rows(show)
     runs = []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as d:
@@ -80,14 +86,32 @@ def goal_rows(repeats: int = 3) -> list[tuple[str, str, str, bool]]:
     if not os.environ.get("SKIP_LONG"):
         cores = os.cpu_count() or 1
         for target, goal in (("test", 480), ("test-fast", 120)):
-            seconds = _timed(["make", "-s", target], ok=(0,))
-            rows.append(_row(f"make {target} on {cores} cores [s]", seconds, goal))
-    return rows
+            seconds, code, tail = _run(["make", "-s", target])
+            what, measured, bound, met = _row(f"make {target} on {cores} cores [s]", seconds, goal, tail[-60:])
+            rows.append((what, measured if code == 0 else f"{measured}, FAILED (exit {code})", bound, met and code == 0))
+    return list(rows)
+
+
+class _Rows(list):
+    """The rows so far; each shown as it is appended (a long table prints what it has measured before any later row)."""
+
+    def __init__(self, show):
+        super().__init__()
+        self.show = show
+
+    def append(self, row) -> None:
+        super().append(row)
+        if self.show is not None:
+            self.show(row)
+
+
+def _print(row) -> None:
+    what, measured, goal, met = row
+    print(f"  {what:<78} {measured:>28}   goal {goal:<8} {'met' if met else 'NOT MET'}", flush=True)
 
 
 def main() -> None:
-    for what, measured, goal, met in goal_rows():
-        print(f"  {what:<78} {measured:>28}   goal {goal:<8} {'met' if met else 'NOT MET'}")
+    goal_rows(show=_print)
 
 
 if __name__ == "__main__":
