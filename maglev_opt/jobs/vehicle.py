@@ -15,6 +15,7 @@ from ..display import Display, limit_pair
 from ..linalg import balance
 from ..model.closed_loop import StateSpace
 from ..model.loop_model import VEHICLE_CORRECTIONS, LoopModel, loop_model
+from ..parallel import fork_map
 from ..problem import Problem
 from ..results import RATE, Limit, LimitKey, first_of_extreme
 from ..schema._layout import suspension_matrix
@@ -24,6 +25,7 @@ from ..vehicle import (
     NONLINEAR_UNITS,
     NONLINEAR_VEHICLE_UNITS,
     RIDE_UNITS,
+    SMALL_SIGNAL_OPTIONS,
     BodyInertia,
     Controller,
     ForceFreeSplit,
@@ -43,6 +45,7 @@ from ..vehicle import (
     simulate_nonlinear_module,
     simulate_nonlinear_vehicle,
     small_signal_agreement,
+    small_signal_scenarios,
     vehicle_body,
     vehicle_scenarios,
     worksheet_layout,
@@ -573,8 +576,18 @@ def _nonlinear_vehicle(problem: Problem, model: LoopModel, body, gains, channels
                            "nonlinear vehicle runs on a loop with coil or sensor dynamics"}
     scenarios = nonlinear_vehicle_scenarios(problem, body)
     started = time.perf_counter()
-    runs = {name: run(sc).to_dict() for name, sc in scenarios.items()}
-    return {"scenarios": runs, "small_signal": small_signal_agreement(linear, scenarios, run), "time_s": time.perf_counter() - started,
+    # Every run (the scenarios and the small-signal ones) is independent of the others: on the cores, in this order.
+    # (No LMI solver runs in them: forking after Clarabel's thread pool exists is safe only for work without it.)
+    small = small_signal_scenarios(scenarios)
+    batch = [(sc, {}) for sc in scenarios.values()] + [(sc, SMALL_SIGNAL_OPTIONS) for sc in small.values()]
+    flown = fork_map(lambda job: run(job[0], **job[1]), batch)
+    runs = {name: r.to_dict() for name, r in zip(scenarios, flown)}
+    made = {sc.name: r for sc, r in zip(small.values(), flown[len(scenarios):])}
+
+    def small_run(scenario, **options):
+        return made[scenario.name] if scenario.name in made and options == SMALL_SIGNAL_OPTIONS else run(scenario, **options)
+
+    return {"scenarios": runs, "small_signal": small_signal_agreement(linear, scenarios, small_run), "time_s": time.perf_counter() - started,
             "model": "coupled rigid body (small angles), K I^2 / z^2 at every module, control coils clipped at the coil limit, "
                      "rail contact at 1 % of the nominal gap; no anti-windup (the continuous law)"}
 

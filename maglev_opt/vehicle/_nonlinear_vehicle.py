@@ -425,19 +425,26 @@ def linear_agreement(result: NonlinearVehicleResult, system, t_ref: np.ndarray, 
     return out
 
 
+#: The small-signal runs' solver settings: tight, so that what is measured is the model's difference, not the integrator's.
+SMALL_SIGNAL_OPTIONS = {"rtol": 1e-9, "atol": 1e-12}
+
+
+def small_signal_scenarios(scenarios: dict) -> dict:
+    """The :data:`SMALL_SIGNAL` inputs: each of those scenarios scaled down (run them with :data:`SMALL_SIGNAL_OPTIONS`)."""
+    return {name: scaled_scenario(scenarios[name], scale) for name, scale in SMALL_SIGNAL.items() if name in scenarios}
+
+
 def small_signal_agreement(system, scenarios: dict, simulate_one) -> dict:
     """The nonlinear vehicle against the linear coupled loop ``system`` on the :data:`SMALL_SIGNAL` inputs.
 
-    ``simulate_one(scenario, **solver_options)`` runs the nonlinear vehicle; the runs use tight tolerances so
-    that what is measured is the model's difference, not the integrator's.
+    ``simulate_one(scenario, **solver_options)`` runs the nonlinear vehicle (or returns the run of that scenario with
+    those options already made), with :data:`SMALL_SIGNAL_OPTIONS`.
     """
     out = {"tolerance": AGREEMENT_TOLERANCE, "measure": "worst module, max |nonlinear - linear| / max |linear|", "scenarios": {}}
     passed = True
-    for name, scale in SMALL_SIGNAL.items():
-        if name not in scenarios:
-            continue
-        small = scaled_scenario(scenarios[name], scale)
-        nl = simulate_one(small, rtol=1e-9, atol=1e-12)
+    for name, small in small_signal_scenarios(scenarios).items():
+        scale = SMALL_SIGNAL[name]
+        nl = simulate_one(small, **SMALL_SIGNAL_OPTIONS)
         entry = {"scale": 1.0 / scale, "passed_levitation": nl.passed, "saturated": nl.any_saturated}
         if nl.passed:
             entry.update(linear_agreement(nl, system, *linear_response(system, small)))
