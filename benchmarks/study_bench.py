@@ -12,7 +12,6 @@ a row not met blocks the issue.
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import subprocess
@@ -21,16 +20,15 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/: the sibling benches' helpers
+from goals_bench import _command as _cli  # noqa: E402 - the one CLI and summary reader of the benches
+from goals_bench import _stage_seconds
+
 ROOT = Path(__file__).resolve().parent.parent
 WORKSHEET = ROOT / "problems" / "worksheet.toml"
 TRANSRAPID = ROOT / "problems" / "transrapid.toml"
 
 __all__ = ["goal_rows"]
-
-
-def _cli() -> list[str]:
-    script = Path(sys.executable).with_name("maglev-opt")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "maglev_opt.cli.main"]
 
 
 def _timed(argv: list[str], ok=(0, 1)) -> float:
@@ -49,7 +47,7 @@ def _run(argv: list[str]) -> tuple[float, int, str]:
 
 
 def _stages(out: Path) -> dict:
-    return {name: stage.get("seconds") or 0.0 for name, stage in json.loads((out / "summary.json").read_text())["stages"].items()}
+    return {name: seconds or 0.0 for name, seconds in _stage_seconds(out / "summary.json").items()}
 
 
 def _row(what: str, seconds: float, goal: float, detail: str = "") -> tuple[str, str, str, bool]:
@@ -78,7 +76,6 @@ def goal_rows(repeats: int = 3, show=None) -> list[tuple[str, str, str, bool]]:
             seconds = _timed([*_cli(), "run", str(TRANSRAPID), "--out", d, "--quiet"])
             stages = ", ".join(f"{k} {v:.0f}" for k, v in _stages(Path(d)).items() if v >= 1)
             rows.append(_row("maglev-opt run problems/transrapid.toml, whole process [s]", seconds, 300, stages))
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench import vehicle_figures
 
     ratio = vehicle_figures()["ratio of the stages (goal: at most 3)"]

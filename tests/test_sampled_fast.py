@@ -15,7 +15,7 @@ import maglev_opt.analysis.robustness as robustness
 import maglev_opt.vehicle._sampled_car as sampled_car_module
 from maglev_opt.analysis.responses import worksheet_scenarios
 from maglev_opt.analysis.robustness import discrete_frequency_response, discrete_margins, margins
-from maglev_opt.analysis.sampled import LINEAR_BLOCK, linear_sampled_outputs, scenario_samples
+from maglev_opt.analysis.sampled import LINEAR_BLOCK, linear_sampled_outputs, ramp_step_matrix, scenario_samples
 from maglev_opt.design.digital import tustin_law
 from maglev_opt.jobs.analytic import analytic_study
 from maglev_opt.model.loop_model import loop_model
@@ -122,13 +122,8 @@ def _stacked_powers_outputs(loop, law, scenario, horizon=None) -> np.ndarray:
     """The replaced computation: every state of a block as E^j x_k, j = 1..LINEAR_BLOCK, then the outputs."""
     t, w, slopes = scenario_samples(scenario, loop.period, horizon)
     cl = loop.closed_loop(law)
-    Bs = loop.closed_loop_slopes(law)
     N, m = cl.A.shape[0], 2
-    E = np.zeros((N + 2 * m, N + 2 * m))
-    E[:N, :N], E[:N, N:N + m], E[:N, N + m:] = cl.A, cl.B, Bs
-    E[N:N + m, N:N + m] = np.eye(m)
-    E[N:N + m, N + m:] = loop.period * np.eye(m)
-    E[N + m:, N + m:] = np.eye(m)
+    E = ramp_step_matrix(loop, law)  # the one-period matrix both share: what is compared is how it is propagated
     resets = sorted({int(k) + 1 for k in np.nonzero(np.any(slopes[1:] != slopes[:-1], axis=1))[0] if 1 <= k + 1 < len(slopes)})
     states = np.empty((len(t), N + 2 * m))
     states[0] = np.concatenate([np.zeros(N), w[0], slopes[0]])

@@ -199,9 +199,9 @@ def _exact_output(system: StateSpace, scenario: Scenario, starts: tuple, t: floa
 _BLOCK = 128  # samples per vectorised block: E^0..E^127 applied to each block's start state at once
 
 
-#: Augmented loops larger than this refine a peak with the exponential's action (``expm_multiply``), smaller ones
+#: Augmented loops larger than this refine a peak (and a passing step takes a lone step) with the exponential's action (``expm_multiply``), smaller ones
 #: with the exponential (:meth:`ExactPeaks._advance`); both exact to double rounding (measured agreement 1e-14).
-_ACTION_ABOVE = 64
+ACTION_ABOVE = 64
 
 
 class ExactPeaks:
@@ -245,7 +245,7 @@ class ExactPeaks:
         """exp(M s) z: the matrix exponential's action alone on a car-sized loop (no exponential of the matrix is
         formed), the exponential itself on a module-sized one, where it is cheaper (measured: 11 ms against 160 ms at
         the Transrapid car's 218 augmented states, 1.0 ms against 0.23 ms at a module loop's 11)."""
-        if self.M.shape[0] > _ACTION_ABOVE:
+        if self.M.shape[0] > ACTION_ABOVE:
             from scipy.sparse.linalg import expm_multiply  # only cars reach here: a module loop's commands skip its import
 
             return expm_multiply(self.M * s, z)

@@ -235,6 +235,20 @@ def linear_sampled_outputs(loop: SampledLoop, law: ControlLaw, scenario: Scenari
     return LinearOutputs(loop, law).of(scenario, horizon)
 
 
+def ramp_step_matrix(loop: SampledLoop, law: ControlLaw) -> np.ndarray:
+    """One sample period of the linear closed loop with its inputs (w, their slopes) as states: z = (x, w, slope),
+    z_{k+1} = E z_k, the inputs ramping at their slopes (the piecewise-linear scenarios are exact on it)."""
+    cl = loop.closed_loop(law)
+    Bs = loop.closed_loop_slopes(law)
+    N, m = cl.A.shape[0], 2
+    E = np.zeros((N + 2 * m, N + 2 * m))
+    E[:N, :N], E[:N, N:N + m], E[:N, N + m:] = cl.A, cl.B, Bs
+    E[N:N + m, N:N + m] = np.eye(m)
+    E[N:N + m, N + m:] = loop.period * np.eye(m)
+    E[N + m:, N + m:] = np.eye(m)
+    return E
+
+
 class LinearOutputs:
     """:func:`linear_sampled_outputs` of one loop and law, built once for every scenario run on them.
 
@@ -247,13 +261,8 @@ class LinearOutputs:
 
     def __init__(self, loop: SampledLoop, law: ControlLaw):
         cl = loop.closed_loop(law)
-        Bs = loop.closed_loop_slopes(law)
+        E = ramp_step_matrix(loop, law)
         N, m = cl.A.shape[0], 2
-        E = np.zeros((N + 2 * m, N + 2 * m))
-        E[:N, :N], E[:N, N:N + m], E[:N, N + m:] = cl.A, cl.B, Bs
-        E[N:N + m, N:N + m] = np.eye(m)
-        E[N:N + m, N + m:] = loop.period * np.eye(m)
-        E[N + m:, N + m:] = np.eye(m)
         out_rows = np.zeros((cl.C.shape[0], N + 2 * m))
         out_rows[:, :N], out_rows[:, N:N + m] = cl.C, cl.D
         rows = np.empty((LINEAR_BLOCK, *out_rows.shape))

@@ -15,6 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
+from ..analysis.responses import ACTION_ABOVE
 from ..linalg import balance, expm_balanced
 from ..model.closed_loop import StateSpace
 
@@ -74,10 +75,6 @@ class PassingStep:
                 if abs(v) > abs(best_v):
                     best_t, best_v = float(t0 + s * (t1 - t0) / 64), v
         return best_t, best_v
-
-
-#: Loops larger than this take a lone sample's step as the exponential's action (:func:`_action`), not the exponential.
-_ACTION_ABOVE = 64
 
 
 def _action(system: StateSpace, u: np.ndarray, h: float, x: np.ndarray) -> np.ndarray:
@@ -159,7 +156,7 @@ def passing_step(system: StateSpace, arrival: np.ndarray, heights: np.ndarray, h
     cache: dict = {}
     for k0, k1 in zip(starts, ends):  # samples k0 .. k1 - 1 step with (U[k0], steps[k0]) to k0 + 1 .. k1
         key = h_key[k0]
-        if k1 - k0 == 1 and key not in cache and n + 1 > _ACTION_ABOVE:
+        if k1 - k0 == 1 and key not in cache and n + 1 > ACTION_ABOVE:
             # One sample of its own length (the two beside an arrival): the exponential's action on that one state,
             # not the exponential (a 32-magnet car has 64 such steps: seconds of exponentials of 184 states).
             x[k0 + 1] = _action(system, U[k0], float(steps[k0]), x[k0])
