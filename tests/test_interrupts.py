@@ -154,9 +154,18 @@ def _stages(summary: dict) -> dict:
 
 
 def _children(pid: int) -> set[int]:
+    """The children of `pid`; none once it has exited (its /proc entries vanish while they are read: a race, not a
+    failure)."""
     found = set()
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        found |= {int(c) for c in (task / "children").read_text().split()}
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:
+        return found
+    for task in tasks:
+        try:
+            found |= {int(c) for c in (task / "children").read_text().split()}
+        except FileNotFoundError:
+            pass
     return found
 
 
@@ -250,7 +259,7 @@ def test_an_export_stopped_while_its_compiler_runs_kills_the_compiler(tmp_path):
 def _descendants(pid: int) -> set[int]:
     out, frontier = set(), {pid}
     while frontier:
-        frontier = set().union(*(_children(p) for p in frontier if Path(f"/proc/{p}").exists())) - out
+        frontier = set().union(*(_children(p) for p in frontier)) - out
         out |= frontier
     return out
 

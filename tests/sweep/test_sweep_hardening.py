@@ -184,7 +184,10 @@ def test_pool_workers_die_with_their_parent_after_kill_9_and_resume_completes(tm
     _wait_for_points(parent, out / "sweep.sqlite", 4)
     children = set()
     for task in Path(f"/proc/{parent.pid}/task").iterdir():
-        children |= {int(c) for c in (task / "children").read_text().split()}
+        try:  # a thread that ends while its entry is read has no children to give
+            children |= {int(c) for c in (task / "children").read_text().split()}
+        except FileNotFoundError:
+            pass
     assert len(children) >= 2, children  # the two pool workers (and multiprocessing's helpers)
     parent.send_signal(signal.SIGKILL)
     parent.wait()
