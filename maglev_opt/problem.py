@@ -89,6 +89,11 @@ DIMENSION_RANGES: dict = {
     U.DAMPING: Range(0.0, 1e9, "1e9 N*s/m: a damper that stiff is a rigid link"),
     U.PSD_ROUGHNESS: Range(0.0, 1e-2, "1e-2 m: 1e6 times a good guideway (1e-8 m)"),
     U.SPATIAL_FREQUENCY: Range(0.0, 1e3, "1e3 rad/m: wavelengths below 6 mm, shorter than the magnet averages out"),
+    U.VOLTAGE: Range(0.0, 1e5, "100 kV: beyond any chopper's DC link (EMS choppers run at a few hundred volts)"),
+    U.RESISTANCE: Range(0.0, 1e3, "1 kohm: a coil that resistive dissipates its whole supply at a few amperes"),
+    U.INDUCTANCE: Range(0.0, 1e3, "1 kH: 1000 times a large EMS magnet's coil (about 1 H)"),
+    U.CURRENT: Range(0.0, 1e5, "100 kA: beyond any normal-conducting magnet's coil current"),
+    U.FLUX_DENSITY: Range(0.0, 10.0, "10 T: beyond any iron's saturation (about 1.5-2.2 T)"),
 }
 KEY_RANGES: dict[str, Range] = {
     "plant.mass": Range(1.0, 1e6, "1 kg (a bench rig) to 1000 t (beyond any maglev car)"),
@@ -107,6 +112,7 @@ KEY_RANGES: dict[str, Range] = {
     "ride.monte_carlo_step": Range(1e-6, 1.0, "1 us to 1 s (the cost cap bounds steps per run as well)"),
     "ride.monte_carlo_duration": Range(1e-2, 3600.0, "10 ms to an hour"),
     "vehicle.horizon": Range(1e-3, 3600.0, "1 ms to an hour"),
+    "magnet.turns": Range(0.0, 1e5, "1e5 turns: beyond any EMS magnet's coil (a few hundred)"),
     "limits.superconductor_ramp_rate": Range(0.0, 1e9, "1e9 A/s (1e6 kA-turn/s): 400 times the worksheet's 2500 kA-turn/s, "
                                              "already beyond what a superconducting coil's supply voltage allows"),
 }
@@ -185,6 +191,25 @@ class PlantSpec:
         doc="magnet cant from vertical; the magnet carries m g / cos(cant) along its axis",
     )
     gravity: float = key(U.ACCELERATION, 9.80665, positive=True, example='"32.2 ft/s^2"', doc="gravitational acceleration")
+
+    def magnet_at_rest(self) -> tuple[float, float, float, float] | None:
+        """(force F0, gap z0, ampere-turns I0, constant K) of the nonlinear magnet f = K I^2 / z^2 behind the plant, or None
+        without a nominal gap: the one arithmetic of the operating point (model.magnet.operating_point linearizes it).
+
+        With Kz and KIc given, the magnet consistent with them: F0 = Kz z0 / 2, I0 = 2 F0 / KIc. From first principles
+        (worksheet.md section 6) the magnet carries F0 = m g / cos(cant) and I0 or K is given.
+        """
+        gap = self.nominal_gap
+        if gap is None:
+            return None
+        if self.stiffness is not None:
+            force = self.stiffness * gap / 2.0
+            ampere_turns = 2.0 * force / self.current_gain
+            return force, gap, ampere_turns, force * gap**2 / ampere_turns**2
+        force = self.mass * self.gravity / math.cos(self.cant_angle)
+        if self.nominal_ampere_turns is not None:
+            return force, gap, self.nominal_ampere_turns, force * gap**2 / self.nominal_ampere_turns**2
+        return force, gap, gap * math.sqrt(force / self.magnet_constant), self.magnet_constant
 
 
 @dataclass(frozen=True)

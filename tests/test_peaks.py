@@ -11,16 +11,20 @@ import pytest
 
 from maglev_opt.analysis.check import REFERENCE_PADE_ORDER, TIME_PADE_ORDER, Posing, time_peaks, time_structure
 from maglev_opt.analysis.frequency import LoopGains, features, margins_table
-from maglev_opt.analysis.limits import ACCURACY, TIME_KINDS
+from maglev_opt.analysis.limits import ACCURACY, time_kinds
 from maglev_opt.analysis.modal import ScenarioSet, peak_gradients, signals_at
 from maglev_opt.analysis.responses import ExactPeaks, worksheet_scenarios
 from maglev_opt.analysis.robustness import loop_response
 from maglev_opt.design.analytic import closed_form_design
 from maglev_opt.design.sqp import solve_many
 from maglev_opt.design.tuning import Tuner
-from maglev_opt.model.closed_loop import PEAK_OUTPUTS, StateSpace, peak_loop_function, peak_shifted
+from maglev_opt.model.closed_loop import PEAK_OUTPUTS, LoopStructure, StateSpace, peak_loop_function, peak_shifted
 from maglev_opt.model.loop_model import loop_model
 from problems import worksheet
+
+#: The hybrid magnet's time limits, in the order of its peak outputs (PEAK_OUTPUTS); tests/test_normal_conducting.py
+#: holds the normal-conducting loop's.
+TIME_KINDS = time_kinds(LoopStructure())
 
 #: The module loop tuned to the worksheet's limits (the tuner's optimum on problems/worksheet.toml, decentralized).
 TUNED = [0.00021111997359124886, 0.029059936241585173, 96.94171716267479, 3207040.585016358]

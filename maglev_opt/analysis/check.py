@@ -29,10 +29,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..linalg import expm_balanced
-from ..model.closed_loop import PEAK_OUTPUTS, LoopStructure, loop_matrices, peak_shifted
+from ..model.closed_loop import LoopStructure, loop_matrices, peak_delayed, peak_shifted
 from ..results import RATE, Limit
 from .frequency import LoopGains, features, margins_table
-from .limits import ACCURACY, TIME_KINDS, LimitSpec, LimitTable, worst_index
+from .limits import ACCURACY, TIME_KINDS, LimitSpec, LimitTable, time_kinds, worst_index
 from .modal import ModalLoops, Peaks, ScenarioSet, refine_peaks, sampled_peaks, scan_grid, signals_at
 
 __all__ = ["REFERENCE_PADE_ORDER", "TIME_PADE_ORDER", "Posing", "TimePeaks", "check", "loop_batch", "time_structure", "time_peaks"]
@@ -72,22 +72,24 @@ class TimePeaks:
     """
 
     def __init__(self, loops: ModalLoops, scenarios: ScenarioSet, instances: list[tuple[str, int]], shifts: np.ndarray,
-                 peaks: Peaks, usable: np.ndarray):
+                 peaks: Peaks, usable: np.ndarray, kinds: tuple[str, ...]):
         self.loops, self.scenarios, self.instances, self.shifts, self.peaks = loops, scenarios, instances, shifts, peaks
+        self.kinds = kinds  # the time limits' kinds of the loop's peak outputs, in order
         M = loops.lam.shape[0]
         self.value, self.time, self.where = {}, {}, {}
         names = list(dict.fromkeys(base for base, _ in instances))
         size = np.abs(peaks.value)
         # Each (base scenario, output, model)'s largest peak over its sign patterns (the first of a tie).
         base_of = np.array([names.index(b) for b, _ in instances], dtype=int)
-        group = (base_of[peaks.scenario] * len(TIME_KINDS) + peaks.output) * M + peaks.model
+        K = len(kinds)
+        group = (base_of[peaks.scenario] * K + peaks.output) * M + peaks.model
         order = np.lexsort((-size, group))
         first = order[np.concatenate([[True], group[order][1:] != group[order][:-1]])] if len(order) else order
-        best = np.full(len(names) * len(TIME_KINDS) * M, -1)
+        best = np.full(len(names) * K * M, -1)
         best[group[first]] = first
-        best = np.where(np.tile(usable, len(names) * len(TIME_KINDS)), best, -1).reshape(len(names), len(TIME_KINDS), M)
+        best = np.where(np.tile(usable, len(names) * K), best, -1).reshape(len(names), K, M)
         for b, base in enumerate(names):
-            for o, kind in enumerate(TIME_KINDS):
+            for o, kind in enumerate(kinds):
                 k = best[b, o]
                 found = k >= 0
                 value, time = np.full(M, np.nan), np.full(M, np.nan)
@@ -112,7 +114,7 @@ def time_peaks(loop, gains, P: np.ndarray, scenarios, *, order: int = TIME_PADE_
     ok = (loops.spectral_abscissa < 0) & ~loops.defective
     if usable is not None:
         ok &= usable
-    outputs = list(range(len(PEAK_OUTPUTS)))
+    outputs = list(range(len(structure.peak_outputs)))
     peaks = Peaks.empty()
     if ok.any():
         good = np.flatnonzero(ok)
@@ -122,7 +124,7 @@ def time_peaks(loop, gains, P: np.ndarray, scenarios, *, order: int = TIME_PADE_
         sampled, lo, hi = sampled_peaks(sub, S, outputs, tau, S.horizons[:, None] - shifts[None, :], relative=0.98, keep=3)
         found = refine_peaks(sub, S, sampled, lo, hi)
         peaks = Peaks(good[found.model], found.output, found.scenario, found.tau, found.value, found.edge)
-    return TimePeaks(loops, S, instances, shifts, peaks, ok)
+    return TimePeaks(loops, S, instances, shifts, peaks, ok, time_kinds(structure))
 
 
 def _expm_value(A, B, C, D, S: ScenarioSet, s: int, o: int, tau: float) -> float:
@@ -222,9 +224,8 @@ def check(loop, gains, models, spec: LimitSpec, *, plant=None) -> LimitTable:
             if time is not None:
                 entry["time_response_delay_model"] = delay_label(loop)
                 for s in spec.scenario_names:
-                    entry[f"peak_gap_error_{s}"] = float(time.value[(s, "gap_error")][i])
-                    entry[f"peak_coil_current_{s}"] = float(time.value[(s, "coil_current")][i])
-                    entry[f"peak_sc_ramp_rate_{s}"] = float(time.value[(s, "sc_ramp_rate")][i])
+                    for kind in time.kinds:
+                        entry[f"peak_{kind}_{s}"] = float(time.value[(s, kind)][i])
         entries.append(entry)
 
     limits, values, to_verify = [], {}, []
@@ -246,7 +247,8 @@ def check(loop, gains, models, spec: LimitSpec, *, plant=None) -> LimitTable:
         if kind in TIME_KINDS:
             carried = models.carrying(key.scenario)
             v = np.where(carried & stable, time.value[(key.scenario, kind)], np.nan)
-            delayed = peak_shifted(time_structure(loop))[TIME_KINDS.index(kind)]
+            accurate = time_structure(loop)
+            delayed = peak_delayed(accurate)[time_kinds(accurate).index(kind)]
             tolerance = ACCURACY["delayed" if delayed else "smooth"] if loop.delay > 0 else ACCURACY["smooth"]
             delay_model = delay_label(loop)
         elif kind in frequency_value:

@@ -18,10 +18,21 @@ import numpy as np
 from ..results import RATE, Limit, LimitKey
 
 __all__ = ["ACCURACY", "LimitItem", "LimitSpec", "LimitTable", "TIME_KINDS", "FREQUENCY_KINDS", "POLE_KINDS",
-           "normalized_violation", "max_violation"]
+           "normalized_violation", "max_violation", "time_kinds"]
 
-#: The time limits' kinds, in the order of the loop's peak outputs (model.closed_loop.PEAK_OUTPUTS).
-TIME_KINDS = ("gap_error", "coil_current", "sc_ramp_rate")
+#: The time limit each peak output of a loop carries (``LoopStructure.peak_outputs``): the hybrid magnet's control
+#: coil and superconducting ramp rate; a normal-conducting magnet's whole current, voltage, flux density and the
+#: current's rate the voltage drives.
+_TIME_KIND_OF = {"hybrid": {"gap_error": "gap_error", "coil_ampere_turns": "coil_current", "sc_ramp_rate": "sc_ramp_rate"},
+                 "normal_conducting": {"gap_error": "gap_error", "coil_ampere_turns": "current_swing", "current_rate": "current_rate",
+                                       "voltage": "voltage", "flux_density": "flux_density"}}
+#: Every time limit's kind (a limit of one of these is read on a scenario's peak).
+TIME_KINDS = ("gap_error", "coil_current", "sc_ramp_rate", "current_swing", "current_rate", "voltage", "flux_density")
+
+
+def time_kinds(structure) -> tuple[str, ...]:
+    """The time limits' kinds of a loop, in the order of its peak outputs (``structure.peak_outputs``)."""
+    return tuple(_TIME_KIND_OF[structure.magnet][o] for o in structure.peak_outputs)
 FREQUENCY_KINDS = ("Ms", "phase_margin", "delay_margin", "gain_margin_upper", "gain_margin_lower")
 POLE_KINDS = ("damping", "decay_rate")
 
@@ -58,6 +69,7 @@ class LimitSpec:
     objective: str
     verify_tolerance: float
     closed_form: bool = False
+    magnet: str = "hybrid"
 
     @classmethod
     def of(cls, problem, *, closed_form: bool | None = None) -> LimitSpec:
@@ -68,12 +80,14 @@ class LimitSpec:
         closed = tune.closed_form if closed_form is None else closed_form
         scenarios = worksheet_scenarios(problem)
         items = [LimitItem(LimitKey("stability"), 0.0, "upper", RATE, strict=True)]
+        magnet = problem.section("magnet")
         if not closed:
-            coil = problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0
-            ramp = problem.limits.superconductor_ramp_rate
             gaps = {"gust": lim.gust_gap, "descent": lim.descent_gap, "step": lim.step_gap, "combined": lim.combined_gap}
+            magnet_limits = (_normal_conducting_limits(problem, gaps) if magnet.normal_conducting else
+                             (("coil_current", problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0, "A"),
+                              ("sc_ramp_rate", problem.limits.superconductor_ramp_rate, "A/s")))
             for s in scenarios:
-                for kind, bound, unit in (("coil_current", coil, "A"), ("sc_ramp_rate", ramp, "A/s"), ("gap_error", gaps.get(s, 0.0), "m")):
+                for kind, bound, unit in (*magnet_limits, ("gap_error", gaps.get(s, 0.0), "m")):
                     if bound > 0:
                         items.append(LimitItem(LimitKey(kind, s), bound, "upper", unit))
             for kind, bound, sense, unit in (("Ms", lim.max_sensitivity, "upper", "1"), ("phase_margin", lim.phase_margin, "lower", "rad"),
@@ -84,7 +98,7 @@ class LimitSpec:
                 if bound > 0:
                     items.append(LimitItem(LimitKey(kind), bound, sense, unit))
         return cls(tuple(items), tuple(scenarios.values()), problem.scenarios.descent.duration,
-                   "" if closed else tune.objective, tune.verify_tolerance, closed)
+                   "" if closed else tune.objective, tune.verify_tolerance, closed, magnet.kind)
 
     def of_kind(self, *kinds) -> tuple[LimitItem, ...]:
         return tuple(i for i in self.items if i.key.kind in kinds)
@@ -95,7 +109,30 @@ class LimitSpec:
 
     def objective_scenario(self) -> tuple[str, str] | None:
         """(scenario, time kind) of a peak objective, None for the others."""
-        return {"peak_gap_gust": ("gust", "gap_error"), "peak_coil_combined": ("combined", "coil_current")}.get(self.objective)
+        current = "current_swing" if self.magnet == "normal_conducting" else "coil_current"
+        return {"peak_gap_gust": ("gust", "gap_error"), "peak_coil_combined": ("combined", current)}.get(self.objective)
+
+
+def _normal_conducting_limits(problem, gaps: dict) -> tuple[tuple[str, float, str], ...]:
+    """(kind, bound, unit) of a normal-conducting magnet's time limits, each on the deviation from the operating point
+    (the peaks are of |deviation|, so each bound is the headroom on the tighter side):
+
+    - the whole current |I0 + dI| <= I_max: dI within N (I_max - I0) ampere-turns;
+    - the chopper's voltage |R I0 + dV| <= V_max: dV within V_max - R I0;
+    - the flux density B0 + dB <= B_sat: dB within B_sat - B0;
+    - the current's rate the voltage drives, (dV - R dI) / L0, within N (V_max - R I_max) / L(z_min): the rate the
+      chopper can deliver at every current up to I_max and at the smallest gap the gap limits allow (the largest
+      inductance, L0 z0 / z_min; z_min the nominal gap without a gap limit).
+    """
+    from ..schema.magnet import normal_conducting_coil
+
+    coil = normal_conducting_coil(problem.section("magnet"), problem.plant)
+    smallest = coil.nominal_gap - max(gaps.values(), default=0.0)
+    rate = coil.turns * (coil.voltage_limit - coil.resistance * coil.current_limit) / coil.inductance_at(max(smallest, 1e-3 * coil.nominal_gap))
+    return (("current_swing", coil.turns * (coil.current_limit - coil.bias_current), "A"),
+            ("voltage", coil.voltage_limit - coil.bias_voltage, "V"),
+            ("flux_density", coil.saturation_flux_density - coil.bias_flux_density, "T"),
+            ("current_rate", rate, "A/s"))
 
 
 @dataclass(frozen=True)

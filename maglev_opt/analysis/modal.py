@@ -604,6 +604,13 @@ def refine_peaks(loops: ModalLoops, scenarios: ScenarioSet, peaks: Peaks, lo: np
     # through the feedthrough, then a slow rise: no grid spacing rules that out): search that side only. The side
     # behind a breakpoint is another piece of the response, so a breakpoint edge looks right, a horizon end left.
     rising = sign * d1
+    # Where y' vanishes at the edge too (a guideway step on a normal-conducting magnet: the flux holds, so the gap's
+    # first two derivatives are zero there and it rises as t^3), a probe a little inside the piece says whether it rises.
+    flat = peaks.edge & ~(rising > 0) & (hi > t)
+    if flat.any():
+        idx = np.flatnonzero(flat)
+        probe = signals.at(t[idx] + 1e-3 * (hi[idx] - t[idx]), idx)[0]
+        rising[idx[sign[idx] * probe > sign[idx] * y0[idx]]] = 1.0
     right = peaks.edge & (rising > 0) & (hi > t)
     left = peaks.edge & (rising < 0) & (hi <= t) & (lo < t)
     a = np.where(right, t, a)

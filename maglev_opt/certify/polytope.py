@@ -20,6 +20,10 @@ without a sensor filter the coil's rate ``(Kf e_c - coil)/tau`` also carries ``a
 ``Kz/(D tau)`` and ``KIc/(D tau)`` join as well. :class:`LoopFamily` checks the affine
 law against the one closed-loop description at sample points (residual reported).
 
+A normal-conducting magnet's loop (model/closed_loop.py) has ``m a = KIc phi + Fd`` with the flux state phi, so ``a``
+is explicit (``D = m``), and its flux rate carries the back-EMF coefficient ``Kz/KIc``: A is affine in
+``theta = (KIc/D, Kz/KIc)``.
+
 Each theta component is, on the box, monotone in each of ``m, Kz, KIc, tau`` separately
 (``D`` is affine and positive there, which is checked at the corners, and
 ``d(KIc/D)/dKIc = m/D^2 > 0``), so its extremes over the box are attained at corners.
@@ -45,9 +49,12 @@ from ..model.magnet import OperatingPoint
 from ..model.uncertainty import BOX_PARAMETERS, UncertaintyBox
 from .rounding import balanced_norm, vertex_balancing
 
-__all__ = ["BOX_PARAMETERS", "UncertaintyBox", "LoopPolytope", "LoopFamily"]
+__all__ = ["BOX_PARAMETERS", "THETA_UNITS", "UncertaintyBox", "LoopPolytope", "LoopFamily"]
 
 _WIDEN = 1e-12  # outward rounding of the theta-box, far above float error of theta
+#: SI unit of each parameter a loop's A is affine in (LoopFamily.theta_names).
+THETA_UNITS = {"Kz/D": "1/s^2", "KIc/D": "N/(A kg)", "1/tau": "1/s", "Kz/(D tau)": "1/s^3", "KIc/(D tau)": "N/(A kg s)",
+               "Kz/KIc": "A/m"}
 
 
 @dataclass(frozen=True)
@@ -130,16 +137,19 @@ class LoopFamily:
         self.gains = [float(g) for g in gains]
         st = model.structure
         Ka, _, _, Kf = self.gains
-        algebraic = not st.coil_lag and not st.sensor_filter
+        algebraic = not st.coil_lag and not st.sensor_filter and not st.normal_conducting
         d0 = (-1.0) ** st.pade_order
         self._c = Kf * Ka * d0 if algebraic else 0.0  # D = m + c KIc
         self.denominator_text = ("D = m + Kf Ka KIc" + (" d0" if st.pade_order else "")) if algebraic else "D = m"
         self._coil = st.coil_lag
         self._coil_products = st.coil_lag and not st.sensor_filter
-        self.theta_names = ("Kz/D", "KIc/D") + (("1/tau",) if self._coil else ()) + \
-            (("Kz/(D tau)", "KIc/(D tau)") if self._coil_products else ())
-        self.theta_units = ("1/s^2", "N/(A kg)") + (("1/s",) if self._coil else ()) + \
-            (("1/s^3", "N/(A kg s)") if self._coil_products else ())
+        self._back_emf = st.normal_conducting  # theta = (KIc/D, Kz/KIc)
+        if self._back_emf:
+            self.theta_names = ("KIc/D", "Kz/KIc")
+        else:
+            self.theta_names = ("Kz/D", "KIc/D") + (("1/tau",) if self._coil else ()) + \
+                (("Kz/(D tau)", "KIc/(D tau)") if self._coil_products else ())
+        self.theta_units = tuple(THETA_UNITS[n] for n in self.theta_names)
         p = model.plant
         self.nominal = {"mass": p.mass, "stiffness": p.stiffness, "current_gain": p.current_gain,
                         "coil_time_constant": model.loop_parameters[0] if self._coil else 0.0}
@@ -166,7 +176,7 @@ class LoopFamily:
         model = self.model
         if self._coil and ft != 1.0:
             lp = model.loop_parameters
-            model = dataclasses.replace(model, loop_parameters=(lp[0] * ft, lp[1], lp[2]))
+            model = dataclasses.replace(model, loop_parameters=(lp[0] * ft, *lp[1:]))
         return model.closed_loop(self.gains, op).A
 
     def theta(self, factors) -> np.ndarray:
@@ -174,6 +184,8 @@ class LoopFamily:
         _, fk, fi, ft = factors
         D = self.denominator(factors)
         kz, kic = self.nominal["stiffness"] * fk, self.nominal["current_gain"] * fi
+        if self._back_emf:
+            return np.array([kic / D, kz / kic])
         th = [kz / D, kic / D]
         if self._coil:
             tau = self.nominal["coil_time_constant"] * ft

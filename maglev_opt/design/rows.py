@@ -27,7 +27,7 @@ import numpy as np
 
 from ..analysis.check import TIME_PADE_ORDER, time_structure
 from ..analysis.frequency import LoopGains, features
-from ..analysis.limits import ACCURACY, TIME_KINDS, LimitSpec
+from ..analysis.limits import ACCURACY, TIME_KINDS, LimitSpec, time_kinds
 from ..analysis.modal import (
     ModalLoops,
     Peaks,
@@ -40,7 +40,7 @@ from ..analysis.modal import (
     scan_grid,
 )
 from ..linalg import balancing_batch
-from ..model.closed_loop import PEAK_OUTPUTS, buffered_derivatives, derivative_shapes, peak_shifted, unpack
+from ..model.closed_loop import buffered_derivatives, derivative_shapes, peak_delayed, peak_shifted, unpack
 
 __all__ = ["LoopData", "RowSet", "Rows", "Parametrization"]
 
@@ -311,6 +311,7 @@ class Rows:
         self.bandwidth = bandwidth
         self.structure = time_structure(loop, order)
         self.shifts = np.array([loop.delay if s else 0.0 for s in peak_shifted(self.structure)])
+        self.kinds = time_kinds(self.structure)  # the time limits' kinds of the peak outputs, in order
         self.instances, parts = [], []
         for s in spec.scenarios:
             for j, v in enumerate((s, *s.variants)):
@@ -324,21 +325,21 @@ class Rows:
         # round's start where it scanned it (see :meth:`_data`).
         self._last: tuple | None = None
         # Which limit item each (instance, output) row reads, and which models carry each instance.
-        self.item_index = np.full((len(self.instances), len(PEAK_OUTPUTS)), -1)
+        self.item_index = np.full((len(self.instances), len(self.kinds)), -1)
         for k, item in enumerate(spec.items):
             if item.key.kind in TIME_KINDS:
-                o = TIME_KINDS.index(item.key.kind)
+                o = self.kinds.index(item.key.kind)
                 for s, (base, _) in enumerate(self.instances):
                     if base == item.key.scenario:
                         self.item_index[s, o] = k
         self.carry = np.array([[pm.carries(base) for pm in models] for base, _ in self.instances])  # (S, M)
         self.objective = spec.objective
         pick = spec.objective_scenario()
-        self.objective_of = np.zeros((len(self.instances), len(PEAK_OUTPUTS)), dtype=bool)
+        self.objective_of = np.zeros((len(self.instances), len(self.kinds)), dtype=bool)
         if pick is not None:
             for s, (base, _) in enumerate(self.instances):
                 if base == pick[0]:
-                    self.objective_of[s, TIME_KINDS.index(pick[1])] = True
+                    self.objective_of[s, self.kinds.index(pick[1])] = True
         self.peak_objective = pick is not None
         self.objective_scale = 1.0
         self.n_z = parametrization.size
@@ -356,7 +357,7 @@ class Rows:
             item = self.spec.items[k]
             kind = item.key.kind
             if kind in TIME_KINDS:
-                delayed = peak_shifted(self.structure)[TIME_KINDS.index(kind)] and self.loop.delay > 0
+                delayed = peak_delayed(self.structure)[self.kinds.index(kind)] and self.loop.delay > 0
                 accuracy = ACCURACY["delayed" if delayed else "smooth"]
             elif kind in ("damping", "decay_rate"):
                 accuracy = ACCURACY["poles"]
@@ -427,7 +428,7 @@ class Rows:
             return TimeRows(Peaks.empty(), np.zeros(0), np.zeros(0, dtype=int))
         good = np.flatnonzero(ok)
         sub = loops.subset(good)
-        outputs = list(range(len(PEAK_OUTPUTS)))
+        outputs = list(range(len(self.kinds)))
         S = self.scenarios
         # The coarse delay model ranks and leads; the accurate one's rows are what the check reads: a finer scan.
         fine = self.order >= TIME_PADE_ORDER
@@ -783,7 +784,7 @@ def screen_designs(rows: Rows, Z: np.ndarray, *, order: int = 6) -> Screen:
         good = np.flatnonzero(ok)
         sub = loops.subset(np.flatnonzero(usable))
         S = rows.scenarios
-        outputs = list(range(len(PEAK_OUTPUTS)))
+        outputs = list(range(len(rows.kinds)))
         # A fixed coarse grid (log-spaced from 10 us, and uniform): the designs of a screen span decades of bandwidth,
         # and a grid fine enough for the fastest of them is wasted on the rest.
         end = float(S.horizons.max())

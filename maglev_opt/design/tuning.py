@@ -38,11 +38,11 @@ from ..analysis.limits import max_violation, normalized_violation
 from ..display import Display, limit_value
 from ..errors import DesignFailure, ProblemError
 from ..interrupts import uncaught_by_solvers
-from ..model.closed_loop import LoopStructure, closed_loop_function
+from ..model.closed_loop import closed_loop_function
 from ..model.magnet import OperatingPoint
 from ..parallel import fork_map, usable_cores
 from ..results import Limit, LimitKey
-from .analytic import Gains, closed_form_design
+from .analytic import Gains, closed_form_of
 from .optimality import KKT_TOLERANCE, KKTResiduals, kkt_residuals
 from .polynomials import characteristic_coefficients, routh_first_column
 from .rows import Parametrization, Rows, screen_designs
@@ -210,8 +210,7 @@ class Tuner:
 
     def reference(self, plant: OperatingPoint) -> Gains:
         """The closed form at ``plant``: the point the variables are log factors on, and the centre of the gain box."""
-        return closed_form_design(plant.mass, plant.stiffness, plant.current_gain, self.problem.spec.damping,
-                                  self.problem.spec.bandwidth).gains
+        return closed_form_of(self.model, self.problem.spec.damping, self.problem.spec.bandwidth, plant).gains
 
     def rows(self, plant: OperatingPoint | None = None, *, order: int | None = None, bound_scale: dict | None = None) -> Rows:
         """The NLP's rows at ``plant`` (default the problem's), on the delay model of Pade ``order`` (default the
@@ -837,7 +836,10 @@ class Tuner:
 
     # ------------------------------------------------------------------ closed-form mode (IPOPT on the spec's equations)
     def _build_closed_form(self) -> None:
-        """The worksheet's spec as equality constraints: its only solution is the closed form."""
+        """The worksheet's spec as equality constraints: its only solution is the closed form.
+
+        A normal-conducting magnet's loop has a fourth pole, -p4, the current's lag adds: the target is the worksheet's
+        three poles times (s + p4), p4 a fifth variable (design.analytic.normal_conducting_closed_form)."""
         z = ca.SX.sym("z", 3)
         p = ca.SX.sym("p", 7)  # m, Kz, KIc, ref Ka, ref Kv, ref Ki, ref Kf
         m, kz, kic, ref_kv, ref_ki, ref_kf = p[0], p[1], p[2], p[4], p[5], p[6]
@@ -845,21 +847,25 @@ class Tuner:
         gains = ca.vertcat(1.0 / wz**2, 2.0 / wz, ref_ki * ca.exp(z[1]), ref_kf * ca.exp(z[2]))
         self._gains_fn = ca.Function("gains", [z, p], [gains], ["z", "p"], ["gains"])
         w_cl = ca.SX.sym("w_cl")
-        ideal = LoopStructure(stiffness_on_gap=self.model.structure.stiffness_on_gap,
-                              disturbance_over_D=self.model.structure.disturbance_over_D)
-        A = closed_loop_function(ideal)(gains, ca.vertcat(m, kz, kic), ca.DM.zeros(3))[0]
+        ideal = self.model.ideal
+        A = closed_loop_function(ideal.structure)(gains, ca.vertcat(m, kz, kic), ca.DM(ideal.loop_parameters))[0]
         zeta = self.problem.spec.damping
         wol = ca.sqrt(kz / m)
         scale = self.problem.spec.bandwidth
         got = characteristic_coefficients(A, scale)
         want = [1, (wol + 2 * zeta * w_cl) / scale, (w_cl**2 + 2 * zeta * w_cl * wol) / scale**2, wol * w_cl**2 / scale**3]
+        fourth = ca.SX.sym("p4") if ideal.structure.normal_conducting else None
+        if fourth is not None:  # the target times (s + p4), in units of the scale
+            r = fourth / scale
+            want = [1] + [want[k] + r * want[k - 1] for k in (1, 2, 3)] + [r * want[3]]
         # The target's factor (s + wOL) is the cancellation; Routh rows keep the solve on the stable root (the equations
         # also admit non-physical roots).
         routh = routh_first_column(got)
-        g = ca.vertcat(*[got[k] - want[k] for k in (1, 2, 3)], *routh)
-        self._lbg = np.array([0.0] * 3 + [1e-10] * len(routh))
-        self._ubg = np.array([0.0] * 3 + [np.inf] * len(routh))
-        x = ca.vertcat(z, w_cl)
+        matched = range(1, len(want))
+        g = ca.vertcat(*[got[k] - want[k] for k in matched], *routh)
+        self._lbg = np.array([0.0] * len(matched) + [1e-10] * len(routh))
+        self._ubg = np.array([0.0] * len(matched) + [np.inf] * len(routh))
+        x = ca.vertcat(z, w_cl) if fourth is None else ca.vertcat(z, w_cl, fourth)
         nlp = {"x": x, "p": p, "f": ca.SX(0), "g": g}
         options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": self.spec.max_iterations,
                    "ipopt.mu_strategy": "adaptive", "ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-10,
@@ -870,16 +876,20 @@ class Tuner:
                                 "ipopt.mu_init": 1e-4})
         self._solver_warm = ca.nlpsol("tune_warm", "ipopt", nlp, warm)
         self._lbx, self._ubx = np.full(4, -3.0), np.full(4, 3.0)
-        self._lbx[-1] = self._ubx[-1] = self.problem.spec.bandwidth  # the spec fixes the bandwidth
+        self._lbx[3] = self._ubx[3] = self.problem.spec.bandwidth  # the spec fixes the bandwidth
+        if fourth is not None:  # p4 stable, anywhere up to far beyond the current's bandwidth
+            self._lbx, self._ubx = np.append(self._lbx, 0.0), np.append(self._ubx, 1e3 * self.model.current_bandwidth)
 
     def _solve_closed_form(self, plant, ref: Gains, warm_start) -> TuneResult:
         params = [plant.mass, plant.stiffness, plant.current_gain, *ref.vector]
-        if warm_start is not None and len(warm_start.get("x", ())) == 4 and "lam_x" in warm_start:
+        if warm_start is not None and len(warm_start.get("x", ())) == len(self._lbx) and "lam_x" in warm_start:
             x0, solver = np.asarray(warm_start["x"], dtype=float), self._solver_warm
             extra = {"lam_x0": warm_start["lam_x"], "lam_g0": warm_start["lam_g"]}
         else:
             # Deliberately not the answer: the closed-form check must find the closed form, not start on it.
             x0 = np.array([0.25, -0.2, 0.3, self.problem.spec.bandwidth])
+            if len(self._lbx) == 5:  # the fourth pole from the current's bandwidth, not its closed-form place
+                x0 = np.append(x0, self.model.current_bandwidth)
             solver, extra = self._solver_cold, {}
         t0 = time.perf_counter()
         with uncaught_by_solvers():
@@ -930,6 +940,7 @@ def _require_bounded(problem, lim, model) -> None:
     sensor filter or delay) hold for arbitrarily fast loops, so the optimum is again the box.
     """
     time_limits = (lim.coil_limit_scenarios == "all" or problem.limits.superconductor_ramp_rate > 0
+                   or problem.section("magnet").normal_conducting  # its current, voltage and flux limits
                    or any(v > 0 for v in (lim.gust_gap, lim.descent_gap, lim.step_gap, lim.combined_gap)))
     robustness_limits = any(v > 0 for v in (lim.max_sensitivity, lim.phase_margin, lim.delay_margin, lim.gain_margin_upper,
                                             lim.gain_margin_lower, lim.damping_min, lim.decay_rate_min))

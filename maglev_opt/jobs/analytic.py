@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from ..analysis.evaluate import DesignEvaluation, characteristic_polynomial, evaluate_design
 from ..analysis.responses import SCENARIO_UNITS, worksheet_scenarios
-from ..design.analytic import AnalyticDesign, Gains, closed_form_design
+from ..design.analytic import AnalyticDesign, Gains, closed_form_of
 from ..model.loop_model import LoopModel, loop_model
 from ..problem import Problem
 from ..results import RATE
@@ -64,7 +64,6 @@ class AnalyticStudy:
 def analytic_study(problem: Problem) -> AnalyticStudy:
     """Closed-form design for the problem's spec, evaluated on its loop (with any loop dynamics)."""
     model = loop_model(problem)
-    p = model.plant
-    design = closed_form_design(p.mass, p.stiffness, p.current_gain, problem.spec.damping, problem.spec.bandwidth)
+    design = closed_form_of(model, problem.spec.damping, problem.spec.bandwidth)
     evaluation = evaluate_design(model, worksheet_scenarios(problem), design.gains.vector, problem.scenarios.descent.duration)
     return AnalyticStudy(problem, model, design, evaluation)

@@ -17,7 +17,7 @@ from ..certify import (
     hinf_norm_result,
 )
 from ..certify.policy import MEANING, LoopCertificate, certify_loop, robust_certificate, search_largest_box
-from ..certify.polytope import LoopFamily, LoopPolytope, UncertaintyBox
+from ..certify.polytope import THETA_UNITS, LoopFamily, LoopPolytope, UncertaintyBox
 from ..certify.rounding import ROUNDING_BOUND, PerturbationBound
 from ..design.analytic import Gains
 from ..display import Display, table
@@ -355,8 +355,7 @@ class CertificateStudy:
 
 
 def _theta_units(robust: RobustStudy) -> tuple:
-    units = {"Kz/D": "1/s^2", "KIc/D": "N/(A kg)", "1/tau": "1/s", "Kz/(D tau)": "1/s^3", "KIc/(D tau)": "N/(A kg s)"}
-    return tuple(units[n] for n in robust.polytope.theta_names)
+    return tuple(THETA_UNITS[n] for n in robust.polytope.theta_names)
 
 
 def _per_force(show: Display, v: float) -> str:

@@ -13,6 +13,15 @@ The loop (worksheet section 2, x toward the rail, g the rail position):
 With an ideal loop ``a`` appears on both sides (an algebraic loop); it is
 solved symbolically here rather than by hand, so the same code covers loops
 with and without coil lag, sensor filter and delay.
+
+A normal-conducting magnet (``LoopStructure.magnet = "normal_conducting"``) has no superconducting coil: the PI's
+integrator x3 is the controller's own state, and the magnet's whole current I is an electrical state behind the
+chopper's voltage. With the flux linkage L(z) I and L(z) = L0 z0 / z, the circuit L(z) dI/dt = V - R I - I L'(z) dz/dt
+linearized about (z0, I0) is L0 d(I - c dz)/dt = dV - R dI with c = I0 / z0 = Kz / KIc, so its state is the
+flux-like phi = dI - c (g - x) (phi is the flux density's deviation over B0 / I0); the inner current loop
+dV = R dI + L0 wc (Ic - dI) gives phi' = wc (Ic - dI), Ic = Kf e_c + Kf x3 the outer loop's command. Without an inner
+loop (the chopper's voltage R Ic) wc is the coil's own R / L0. At constant flux the magnet has no stiffness:
+Kz (x - g) + KIc dI = KIc phi. As wc grows, dI -> Ic and the loop is the hybrid's with an ideal coil.
 """
 
 from __future__ import annotations
@@ -29,9 +38,17 @@ PLANT_NAMES = ("m", "Kz", "KIc")
 LOOP_NAMES = ("coil_time_constant", "sensor_bandwidth", "delay")
 INPUT_NAMES = ("Fd", "g")
 OUTPUT_NAMES = ("gap_error", "coil_ampere_turns", "sc_ampere_turns", "acceleration", "sc_ramp_rate")
+#: The normal-conducting loop's further parameters, after LOOP_NAMES: the current's bandwidth wc [rad/s], the coil's
+#: resistance and inductance per turn (R / N [ohm], L0 / N [H]: the voltage per ampere-turn) and B0 / I0 [T/A].
+MAGNET_LOOP_NAMES = ("current_bandwidth", "resistance_per_turn", "inductance_per_turn", "flux_density_per_ampere_turn")
+#: The normal-conducting loop's outputs: OUTPUT_NAMES (the coil's ampere-turns are the magnet's whole current's
+#: deviation, sc_ampere_turns the integrator's share of the command, sc_ramp_rate its rate), then the chopper's voltage
+#: deviation, the flux density's deviation and the current's rate the voltage drives, (dV - R dI) / L0 = phi'.
+NORMAL_CONDUCTING_OUTPUT_NAMES = OUTPUT_NAMES + ("voltage", "flux_density", "current_rate")
 #: SI unit of each output per unit of each input, for the units map of machine outputs.
 OUTPUT_UNITS = {"gap_error": "m", "coil_ampere_turns": "A", "sc_ampere_turns": "A", "acceleration": "m/s^2",
-                "sc_ramp_rate": "A/s"}
+                "sc_ramp_rate": "A/s", "voltage": "V", "flux_density": "T", "current_rate": "A/s"}
+MAGNET_KINDS = ("hybrid", "normal_conducting")
 
 
 @dataclass(frozen=True)
@@ -54,16 +71,49 @@ class LoopStructure:
     pade_realization: str = "companion"
     stiffness_on_gap: bool = True
     disturbance_over_D: bool = True
+    #: "hybrid" (the worksheet's superconducting integrator beside a control coil) or "normal_conducting" (the whole
+    #: current an electrical state on a chopper, the integrator in the controller; the module docstring's equations).
+    magnet: str = "hybrid"
 
     def __post_init__(self):
         if not self.disturbance_over_D and (self.coil_lag or self.sensor_filter or self.pade_order):
             raise ValueError("the worksheet's Fd/m slip is defined only for the ideal loop")
         if self.pade_realization not in ("companion", "modal"):
             raise ValueError(f"pade_realization must be 'companion' or 'modal', not {self.pade_realization!r}")
+        if self.magnet not in MAGNET_KINDS:
+            raise ValueError(f"magnet must be one of {MAGNET_KINDS}, not {self.magnet!r}")
+        if self.normal_conducting and (self.coil_lag or not self.stiffness_on_gap or not self.disturbance_over_D):
+            raise ValueError("a normal-conducting loop has its coil's own electrical state (no coil lag) and the physics "
+                             "mode's corrections")
+
+    @property
+    def normal_conducting(self) -> bool:
+        return self.magnet == "normal_conducting"
+
+    @property
+    def loop_names(self) -> tuple[str, ...]:
+        """The names of the Function's ``loop`` input, in order."""
+        return LOOP_NAMES + (MAGNET_LOOP_NAMES if self.normal_conducting else ())
+
+    @property
+    def n_loop(self) -> int:
+        return len(self.loop_names)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """The closed loop's outputs (:func:`closed_loop_function`)."""
+        return NORMAL_CONDUCTING_OUTPUT_NAMES if self.normal_conducting else OUTPUT_NAMES
+
+    @property
+    def peak_outputs(self) -> tuple[str, ...]:
+        """The outputs the time limits read (:func:`peak_loop_function`), in its order."""
+        return NORMAL_CONDUCTING_PEAK_OUTPUTS if self.normal_conducting else PEAK_OUTPUTS
 
     @property
     def state_names(self) -> tuple[str, ...]:
         names = ["x", "v", "x3"]
+        if self.normal_conducting:
+            names.append("flux")
         if self.coil_lag:
             names.append("coil")
         if self.sensor_filter:
@@ -148,7 +198,7 @@ def _loop_equations(structure: LoopStructure, broken: bool, peak: bool = False):
     """Symbols and equations shared by the closed loop and the loop broken at the magnet's ampere-turns."""
     gains = ca.SX.sym("gains", 4)
     plant = ca.SX.sym("plant", 3)
-    loop = ca.SX.sym("loop", 3)
+    loop = ca.SX.sym("loop", structure.n_loop)
     Ka, Kv, Ki, Kf = (gains[i] for i in range(4))
     m, Kz, KIc = (plant[i] for i in range(3))
     tau, w_sensor, delay = (loop[i] for i in range(3))
@@ -162,6 +212,9 @@ def _loop_equations(structure: LoopStructure, broken: bool, peak: bool = False):
 
     rates = [v, a]
     idx = 3
+    nc = structure.normal_conducting
+    flux = X[idx] if nc else None
+    idx += nc
     coil = X[idx] if structure.coil_lag else None
     idx += structure.coil_lag
     signal = e
@@ -186,10 +239,19 @@ def _loop_equations(structure: LoopStructure, broken: bool, peak: bool = False):
     e_c = signal
 
     command = Kf * e_c
-    coil_ampere_turns = coil if structure.coil_lag else command
     sc_ampere_turns = Kf * x3
-    controller_ampere_turns = coil_ampere_turns + sc_ampere_turns
-    magnet_ampere_turns = U[2] if broken else controller_ampere_turns
+    if nc:
+        w_c, r_turn, l_turn, b_turn = (loop[i] for i in range(3, 7))
+        controller_ampere_turns = command + sc_ampere_turns  # the inner current loop's command Ic
+        current_command = U[2] if broken else controller_ampere_turns
+        # The whole current's deviation from the flux state (c = I0 / z0 = Kz / KIc: the back-EMF of the gap's motion).
+        magnet_ampere_turns = flux + Kz / KIc * (g - x)
+        flux_rate = w_c * (current_command - magnet_ampere_turns)
+        coil_ampere_turns = magnet_ampere_turns
+    else:
+        coil_ampere_turns = coil if structure.coil_lag else command
+        controller_ampere_turns = coil_ampere_turns + sc_ampere_turns
+        magnet_ampere_turns = U[2] if broken else controller_ampere_turns
 
     spring = Kz * (x - g) if structure.stiffness_on_gap else Kz * x
     # Slip 1: the worksheet's eq. 17 divides Fd by m although the algebraic loop
@@ -204,13 +266,23 @@ def _loop_equations(structure: LoopStructure, broken: bool, peak: bool = False):
     W_solved = -ca.solve(J, ca.substitute(residual, W, ca.SX.zeros(2)))
 
     rates.append(Ki * e_c)
+    if nc:
+        rates.append(flux_rate)
     if structure.coil_lag:
         rates.append((command - coil) / tau)
     if sensor_rate is not None:
         rates.append(sensor_rate)
     rates += pade_rates
     xdot = ca.substitute(ca.vertcat(*rates), W, W_solved)
-    if broken:
+    if nc and not broken:
+        voltage = r_turn * magnet_ampere_turns + l_turn * flux_rate
+        flux_density = b_turn * flux
+        # Every output given where it is: the current and the flux are states (smooth in the delay model), the voltage
+        # and the rate it drives carry the delayed command itself (through the proportional current loop) beside them;
+        # their peaks are held to the accuracy the check measures against a higher delay order (peak_delayed).
+        outputs = (ca.vertcat(g - x, magnet_ampere_turns, flux_rate, voltage, flux_density) if peak else
+                   ca.vertcat(g - x, magnet_ampere_turns, sc_ampere_turns, a, Kf * Ki * e_c, voltage, flux_density, flux_rate))
+    elif broken:
         outputs = ca.vertcat(controller_ampere_turns)
     elif peak:
         # The limited outputs, each either smooth in the delay model (the gap; a lagged coil) or the delayed signal
@@ -234,8 +306,9 @@ def closed_loop_function(structure: LoopStructure) -> ca.Function:
     """CasADi Function ``closed_loop(gains, plant, loop)`` -> (A, B, C, D).
 
     gains = [Ka, Kv, Ki, Kf], plant = [m, Kz, KIc],
-    loop = [coil_time_constant, sensor_bandwidth, delay] (entries of absent dynamics are ignored).
-    Inputs (Fd, g); outputs (gap_error, coil_ampere_turns, sc_ampere_turns, acceleration); all SI.
+    loop = [coil_time_constant, sensor_bandwidth, delay] (entries of absent dynamics are ignored), then, for a
+    normal-conducting magnet, :data:`MAGNET_LOOP_NAMES`.
+    Inputs (Fd, g); outputs ``structure.output_names``; all SI.
     """
     args, mats = _loop_equations(structure, broken=False)
     return ca.Function("closed_loop", args, mats, ["gains", "plant", "loop"], ["A", "B", "C", "D"])
@@ -255,13 +328,28 @@ def loop_gain_function(structure: LoopStructure) -> ca.Function:
 #: The outputs the time limits read (gap error, control-coil ampere-turns, superconducting ramp rate), as
 #: :func:`peak_loop_function` gives them.
 PEAK_OUTPUTS = ("gap_error", "coil_ampere_turns", "sc_ramp_rate")
+#: The normal-conducting loop's: the gap, the magnet's whole current, the rate the chopper drives, its voltage and the
+#: flux density (deviations from the operating point).
+NORMAL_CONDUCTING_PEAK_OUTPUTS = ("gap_error", "coil_ampere_turns", "current_rate", "voltage", "flux_density")
 
 
 def peak_shifted(structure: LoopStructure) -> tuple[bool, ...]:
-    """Per :data:`PEAK_OUTPUTS`, whether :func:`peak_loop_function` gives it before the loop delay: the output at
+    """Per ``structure.peak_outputs``, whether :func:`peak_loop_function` gives it before the loop delay: the output at
     time t is that row at t - T (exact for the true delay e^{-sT}; zero before T, the loop starting from rest)."""
     delayed = structure.pade_order > 0
+    if structure.normal_conducting:
+        return (False,) * len(NORMAL_CONDUCTING_PEAK_OUTPUTS)
     return (False, delayed and not structure.coil_lag, delayed)
+
+
+def peak_delayed(structure: LoopStructure) -> tuple[bool, ...]:
+    """Per ``structure.peak_outputs``, whether the row carries the delayed signal itself (given before the delay and
+    shifted, or beside smooth states: a normal-conducting loop's voltage and current rate), so that its peak is known to
+    the delay model's "delayed" accuracy, not the smooth one's."""
+    if structure.normal_conducting:
+        delayed = structure.pade_order > 0
+        return (False, False, delayed, delayed, False)
+    return peak_shifted(structure)
 
 
 @cache
@@ -319,7 +407,7 @@ def gain_derivatives_function(kind: str, structure: LoopStructure, models: int) 
 
 @cache
 def _one_per_output(kind: str, structure: LoopStructure, models: int) -> ca.Function:
-    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", structure.n_loop)
     outs = _derivative_expressions(kind, structure, gains, plant, loop)
     one = ca.Function(f"{kind}_derivatives", [gains, plant, loop], outs, ["gains", "plant", "loop"],
                       ["A", "B", "C", "D", "dA", "dB", "dC", "dD"])
@@ -337,7 +425,7 @@ def combined_derivatives_function(parts: tuple, models: int) -> ca.Function:
 @cache
 def _combined_derivatives(parts: tuple) -> ca.Function:
     # Built once per parts, mapped per batch size (the tuner's batches shrink as its starts settle).
-    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", _parts_loop_size(parts))
     outs = []
     for kind, structure in parts:
         outs += _derivative_expressions(kind, structure, gains, plant, loop)
@@ -386,7 +474,7 @@ def buffered_loop_function(kind: str, structure: LoopStructure, models: int) -> 
 @cache
 def _dense_loop_function(kind: str, structure: LoopStructure) -> ca.Function:
     base = globals()[_KINDS[kind]](structure)
-    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", structure.n_loop)
     return ca.Function(f"{kind}_dense", [gains, plant, loop], [ca.densify(M) for M in base(gains, plant, loop)],
                        ["gains", "plant", "loop"], ["A", "B", "C", "D"])
 
@@ -407,9 +495,17 @@ def loop_matrices(kind: str, structure: LoopStructure, gains, plants: np.ndarray
     return tuple(out)
 
 
+def _parts_loop_size(parts: tuple) -> int:
+    """The ``loop`` input's size shared by every part (one magnet's loop)."""
+    sizes = {structure.n_loop for _, structure in parts}
+    if len(sizes) != 1:
+        raise ValueError(f"the parts of one derivative Function must share one magnet's loop parameters, not sizes {sorted(sizes)}")
+    return sizes.pop()
+
+
 def derivative_shapes(parts: tuple) -> list[tuple[int, int]]:
     """(rows, cols) of each output of :func:`combined_derivatives_function` for one model, in order."""
-    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", 3)
+    gains, plant, loop = ca.SX.sym("gains", 4), ca.SX.sym("plant", 3), ca.SX.sym("loop", _parts_loop_size(parts))
     return [o.shape for kind, structure in parts for o in _derivative_expressions(kind, structure, gains, plant, loop)]
 
 
@@ -456,7 +552,7 @@ class StateSpace:
 def evaluate(structure: LoopStructure, gains, plant, loop=(0.0, 0.0, 0.0)) -> StateSpace:
     """Numeric closed loop for given gains [Ka, Kv, Ki, Kf], plant [m, Kz, KIc] and loop dynamics."""
     A, B, C, D = (np.array(M, dtype=float) for M in closed_loop_function(structure)(gains, plant, loop))
-    return StateSpace(A, B, C, D, structure.state_names)
+    return StateSpace(A, B, C, D, structure.state_names, output_names=structure.output_names)
 
 
 def evaluate_loop_gain(structure: LoopStructure, gains, plant, loop=(0.0, 0.0, 0.0)) -> StateSpace:

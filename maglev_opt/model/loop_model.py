@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 
 from ..problem import Problem
 from ..schema.controller import ignored_structure_note
+from ..schema.magnet import NormalConductingCoil, normal_conducting_coil
 from .closed_loop import LoopStructure, StateSpace, evaluate, evaluate_loop_gain
 from .magnet import OperatingPoint, operating_point
 
@@ -37,13 +38,22 @@ class LoopModel:
 
     structure: LoopStructure
     plant: OperatingPoint
-    loop_parameters: tuple[float, float, float]
+    #: The closed loop's ``loop`` input, ``structure.loop_names``: (coil time constant, sensor bandwidth, delay), then a
+    #: normal-conducting magnet's :attr:`NormalConductingCoil.loop_parameters`.
+    loop_parameters: tuple[float, ...]
     corrections: tuple[str, ...]
     notes: tuple[str, ...]
     #: The zero-order hold and the computation delay of a digital controller, (c + 1/2) T [s], already in the loop's
     #: delay (``loop_parameters[2]`` includes it): the continuous loop that stands for the sampled one (the tuner's
     #: model of it, :meth:`with_sampling`). 0 for the problem's own loop, the only one the sampled loop discretizes.
     sampling_delay: float = 0.0
+    #: A normal-conducting magnet's coil and chopper (None for the hybrid magnet).
+    coil: NormalConductingCoil | None = None
+
+    @property
+    def current_bandwidth(self) -> float | None:
+        """A normal-conducting magnet's current bandwidth wc [rad/s] (the closed form's fourth pole follows from it)."""
+        return self.coil.current_bandwidth if self.coil is not None else None
 
     def closed_loop(self, gains, plant: OperatingPoint | None = None) -> StateSpace:
         return evaluate(self.structure, list(gains), (plant or self.plant).parameters, list(self.loop_parameters))
@@ -67,10 +77,12 @@ class LoopModel:
 
     @property
     def ideal(self) -> LoopModel:
-        """The same plant with coil, sensor and delay dynamics removed (the closed form's assumption)."""
+        """The same plant with coil, sensor and delay dynamics removed (the closed form's assumption); a normal-conducting
+        magnet keeps its current's dynamics, which its closed form places."""
         s = self.structure
-        return replace(self, structure=LoopStructure(stiffness_on_gap=s.stiffness_on_gap, disturbance_over_D=s.disturbance_over_D),
-                       loop_parameters=(0.0, 0.0, 0.0), sampling_delay=0.0)
+        return replace(self, structure=LoopStructure(stiffness_on_gap=s.stiffness_on_gap, disturbance_over_D=s.disturbance_over_D,
+                                                     magnet=s.magnet),
+                       loop_parameters=(0.0, 0.0, 0.0) + tuple(self.loop_parameters[3:]), sampling_delay=0.0)
 
     def with_sampling(self, period: float, computation_delay: int, pade_order: int) -> LoopModel:
         """The continuous loop that stands for the loop sampled every ``period`` s: the zero-order hold and
@@ -86,9 +98,9 @@ class LoopModel:
         if not (period > 0 and math.isfinite(period)) or computation_delay < 0:
             raise ValueError(f"a sample period must be positive and finite and the computation delay >= 0, not {period}, {computation_delay}")
         extra = (computation_delay + 0.5) * period
-        tau, w_sensor, delay = self.loop_parameters
+        tau, w_sensor, delay, *magnet = self.loop_parameters
         structure = replace(self.structure, pade_order=self.structure.pade_order or pade_order)
-        return replace(self, structure=structure, loop_parameters=(tau, w_sensor, delay + extra), sampling_delay=extra)
+        return replace(self, structure=structure, loop_parameters=(tau, w_sensor, delay + extra, *magnet), sampling_delay=extra)
 
 
 def loop_model(problem: Problem) -> LoopModel:
@@ -107,5 +119,14 @@ def loop_model(problem: Problem) -> LoopModel:
     notes = (WORKSHEET_SLIPS[5],)
     if plant.derivation == "first principles":
         notes += ("Kz and KIc derived from first principles: Kz = 2 F0 / z0, KIc = 2 F0 / I0 (CasADi Jacobian of K I^2 / z^2)",)
-    return LoopModel(structure, plant, (loop.coil_time_constant, loop.sensor_bandwidth, loop.delay),
-                     tuple(CORRECTIONS.values()), notes)
+    parameters = (loop.coil_time_constant, loop.sensor_bandwidth, loop.delay)
+    magnet = problem.section("magnet")
+    if not magnet.normal_conducting:
+        return LoopModel(structure, plant, parameters, tuple(CORRECTIONS.values()), notes)
+    coil = normal_conducting_coil(magnet, problem.plant)
+    notes += (f"normal-conducting magnet: the current an electrical state of bandwidth {coil.current_bandwidth:.6g} rad/s "
+              + ("(the inner current loop's)" if coil.current_loop else "(the coil's own R / L0: no inner current loop)")
+              + f", L0 = {coil.inductance:.6g} H ({coil.inductance_from}), the back-EMF of the gap's motion in the loop; "
+              "the integrator is the controller's own state",)
+    return LoopModel(replace(structure, magnet="normal_conducting"), plant, parameters + coil.loop_parameters,
+                     tuple(CORRECTIONS.values()), notes, coil=coil)

@@ -105,26 +105,16 @@ class OperatingPoint:
 def operating_point(plant: PlantSpec) -> OperatingPoint:
     """Resolve a validated plant table into the linear plant and its operating point.
 
-    With ``stiffness`` and ``current_gain`` given, a nominal gap (if any) fixes the
-    nonlinear magnet consistent with them: F0 = Kz z0 / 2, I0 = 2 F0 / KIc. From
-    first principles (worksheet.md section 6), the magnet carries F0 = m g / cos(cant)
-    and Kz, KIc come from CasADi's Jacobian of f at (z0, I0).
+    With ``stiffness`` and ``current_gain`` given, a nominal gap (if any) fixes the nonlinear magnet consistent with
+    them (:meth:`PlantSpec.magnet_at_rest`). From first principles (worksheet.md section 6), the magnet carries
+    F0 = m g / cos(cant) and Kz, KIc come from CasADi's Jacobian of f at (z0, I0).
     """
+    rest = plant.magnet_at_rest()
     if plant.stiffness is not None:
-        if plant.nominal_gap is None:
+        if rest is None:
             return OperatingPoint(plant.mass, plant.stiffness, plant.current_gain, "given")
-        force = plant.stiffness * plant.nominal_gap / 2.0
-        ampere_turns = 2.0 * force / plant.current_gain
-        constant = force * plant.nominal_gap**2 / ampere_turns**2
-        return OperatingPoint(plant.mass, plant.stiffness, plant.current_gain, "given",
-                              plant.nominal_gap, ampere_turns, constant, force)
-    force = plant.mass * plant.gravity / math.cos(plant.cant_angle)
-    gap = plant.nominal_gap
-    if plant.nominal_ampere_turns is not None:
-        ampere_turns = plant.nominal_ampere_turns
-        constant = force * gap**2 / ampere_turns**2
-    else:
-        constant = plant.magnet_constant
-        ampere_turns = gap * math.sqrt(force / constant)
+        force, gap, ampere_turns, constant = rest
+        return OperatingPoint(plant.mass, plant.stiffness, plant.current_gain, "given", gap, ampere_turns, constant, force)
+    force, gap, ampere_turns, constant = rest
     stiffness, current_gain = (float(v) for v in magnet_linearization_function()(gap, ampere_turns, constant))
     return OperatingPoint(plant.mass, stiffness, current_gain, "first principles", gap, ampere_turns, constant, force)

@@ -8,7 +8,7 @@ import threading
 import time
 
 from ..analysis.responses import worksheet_scenarios
-from ..design.analytic import Gains, closed_form_design
+from ..design.analytic import Gains, closed_form_of
 from ..errors import DesignFailure
 from ..model.loop_model import loop_model
 from ..model.magnet import operating_point
@@ -111,7 +111,7 @@ class PointEvaluator:
             return row, warm_start
         cf = None
         try:
-            design = closed_form_design(plant.mass, plant.stiffness, plant.current_gain, self.problem.spec.damping, self.problem.spec.bandwidth)
+            design = closed_form_of(self.model, self.problem.spec.damping, self.problem.spec.bandwidth, plant)
             cf = design_figures(self.model, self.scenarios, self.certify, design.gains.vector, plant)
             row["cf_status"] = "ok" if cf["spectral_abscissa"] < 0 else "unstable"
             row.update({f"cf_{k}": v for k, v in cf.items()})

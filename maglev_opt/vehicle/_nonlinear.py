@@ -4,6 +4,13 @@ The controller is the one loop description evaluated on a unit mass with no
 magnet (see :mod:`._coupled`), so coil lag, sensor filter and delay carry over.
 The load is the magnet's nominal force F0, so the model linearizes exactly to
 the problem's (m, Kz, KIc) at (z0, I0).
+
+A normal-conducting magnet (:func:`simulate_nonlinear_module` with a ``coil``) integrates its circuit: the flux
+linkage lambda = L(z) I, L(z) = L0 z0 / z, with lambda' = V - R I (the back-EMF of the gap's motion is in lambda's
+dependence on z), the force K (N I)^2 / z^2, the chopper's voltage V = R I + L0 wc (Ic - I) (R Ic without an inner
+current loop) clipped to +-V_max and the command Ic to [0, I_max]. Its outer loop is the hybrid's ideal-coil
+controller (the same gap, velocity, acceleration and integral law; the integrator the controller's state), so the
+model linearizes exactly to the normal-conducting closed loop of model/closed_loop.py.
 """
 
 from __future__ import annotations
@@ -20,7 +27,8 @@ from ._integrate import integrate, linear_segments
 
 OUT = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 NONLINEAR_UNITS = {"min_gap": "m", "min_gap_time": "s", "peak_coil_current": "A", "peak_gap_error": "m",
-                   "final_gap_error": "m", "end_time": "s", "nominal_gap": "m", "coil_limit": "A"}
+                   "final_gap_error": "m", "end_time": "s", "nominal_gap": "m", "coil_limit": "A", "peak_voltage": "V",
+                   "peak_flux_density": "T", "peak_current": "A"}
 
 
 def controller_matrices(structure: LoopStructure, gains, loop) -> tuple[np.ndarray, ...]:
@@ -48,6 +56,12 @@ class NonlinearResult:
     gap: np.ndarray = field(repr=False)
     coil: np.ndarray = field(repr=False)
     failure: str = ""  # why the simulation stopped early without contact or drop ("" if it did not)
+    #: A normal-conducting magnet's circuit: the chopper's voltage |V|, the coil's current I [A] and the flux density
+    #: at every sample (``coil`` is then the ampere-turns' swing N (I - I0); ``saturated``: the voltage or the command
+    #: met its limit); None for the hybrid magnet.
+    voltage: np.ndarray | None = field(default=None, repr=False)
+    current: np.ndarray | None = field(default=None, repr=False)
+    flux_density: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def passed(self) -> bool:
@@ -55,15 +69,19 @@ class NonlinearResult:
         return not (self.crashed or self.dropped or self.failure)
 
     def to_dict(self) -> dict:
-        return {"min_gap": self.min_gap, "min_gap_time": self.min_gap_time, "peak_coil_current": self.peak_coil_current,
-                "peak_gap_error": self.peak_gap_error, "final_gap_error": self.final_gap_error,
-                "saturated": self.saturated, "crashed": self.crashed, "dropped": self.dropped, "failure": self.failure, "passed": self.passed,
-                "end_time": self.end_time, "nominal_gap": self.nominal_gap, "coil_limit": self.coil_limit}
+        out = {"min_gap": self.min_gap, "min_gap_time": self.min_gap_time, "peak_coil_current": self.peak_coil_current,
+               "peak_gap_error": self.peak_gap_error, "final_gap_error": self.final_gap_error,
+               "saturated": self.saturated, "crashed": self.crashed, "dropped": self.dropped, "failure": self.failure, "passed": self.passed,
+               "end_time": self.end_time, "nominal_gap": self.nominal_gap, "coil_limit": self.coil_limit}
+        if self.voltage is not None:
+            out.update(peak_voltage=float(np.max(np.abs(self.voltage))), peak_current=float(np.max(self.current)),
+                       peak_flux_density=float(np.max(self.flux_density)))
+        return out
 
 
 def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingPoint, loop, scenario: Scenario,
                               coil_limit: float, *, max_step: float = 0.02, samples: int = 2000,
-                              max_calls: int = 200_000, method: str = "LSODA") -> NonlinearResult:
+                              max_calls: int = 200_000, method: str = "LSODA", coil=None) -> NonlinearResult:
     """Simulate the module loop on the nonlinear magnet from its equilibrium.
 
     Parameters
@@ -75,7 +93,11 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     scenario
         Piecewise-linear (Fd, g) inputs.
     coil_limit
-        Control-coil ampere-turn limit; the coil's share saturates at +-coil_limit.
+        Control-coil ampere-turn limit; the coil's share saturates at +-coil_limit (a normal-conducting magnet: unused,
+        its ``coil`` carries the limits).
+    coil
+        A normal-conducting magnet's coil and chopper (:class:`~maglev_opt.schema.magnet.NormalConductingCoil`), for a
+        ``structure`` of that magnet: the circuit of the module docstring.
     max_calls
         Budget of right-hand-side evaluations (a count, never the wall clock: the verdict
         does not depend on the machine or its load). A run that exceeds it stops there and
@@ -93,6 +115,11 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     """
     if not plant.has_nonlinear_model:
         raise ValueError("the nonlinear magnet needs plant.nominal_gap (and Kz, KIc or first principles)")
+    if structure.normal_conducting:
+        if coil is None:
+            raise ValueError("a normal-conducting magnet's module needs its coil (NormalConductingCoil)")
+        return _normal_conducting_module(structure, gains, plant, loop, scenario, coil, max_step=max_step, samples=samples,
+                                         max_calls=max_calls, method=method)
     Ac, Bc, Cc, Dc = controller_matrices(structure, gains, loop)
     m, K, z0, I0, F0 = plant.mass, plant.magnet_constant, plant.gap, plant.ampere_turns, plant.force
     coil_row, sc_row = OUT["coil_ampere_turns"], OUT["sc_ampere_turns"]
@@ -168,3 +195,75 @@ def simulate_nonlinear_module(structure: LoopStructure, gains, plant: OperatingP
     return NonlinearResult(scenario.name, float(gaps[i_min]), float(t[i_min]), float(np.max(np.abs(coils))),
                            float(np.max(np.abs(errors))), float(errors[-1]), bool(saturated), run.crashed, run.dropped, float(t[-1]),
                            z0, coil_limit, t, gaps, coils, run.failure)
+
+
+def _normal_conducting_module(structure: LoopStructure, gains, plant: OperatingPoint, loop, scenario: Scenario, coil, *,
+                              max_step: float, samples: int, max_calls: int, method: str) -> NonlinearResult:
+    """The module on a normal-conducting magnet's circuit (the module docstring): states the controller's (x, v, x3,
+    sensor, delay) and the flux linkage lambda [V s]."""
+    from dataclasses import replace
+
+    outer = replace(structure, magnet="hybrid")  # the same outer law, its coil ideal: Ic = Kf e_c + Kf x3
+    Ac, Bc, Cc, Dc = controller_matrices(outer, gains, list(loop)[:3])
+    command_row = Cc[OUT["coil_ampere_turns"]] + Cc[OUT["sc_ampere_turns"]]
+    command_d = Dc[OUT["coil_ampere_turns"]] + Dc[OUT["sc_ampere_turns"]]
+    m, K, z0, F0 = plant.mass, plant.magnet_constant, plant.gap, plant.force
+    N, R, L0, I0 = coil.turns, coil.resistance, coil.inductance, coil.bias_current
+    wc, v_max, i_max = coil.current_bandwidth, coil.voltage_limit, coil.current_limit
+    flux_per_ampere_turn = coil.bias_flux_density / (I0 * N)
+    n = Ac.shape[0]
+
+    def signals(X, u):
+        """(a, V, I, gap, clipped) at state X and inputs u: the force from the flux, then the law's voltage."""
+        Fd, g = float(u[0]), float(u[1])
+        gap = force_gap(z0 + g - X[0], z0)
+        current = X[n] * gap / (L0 * z0)  # I = lambda / L(z)
+        a = (magnet_force(K, N * current, gap) - F0 + Fd) / m
+        wanted = I0 + (command_row @ X[:n] + command_d[0] * a + command_d[1] * g) / N
+        command = min(max(wanted, 0.0), i_max)
+        law = R * current + L0 * wc * (command - current) if coil.current_loop else R * command
+        voltage = min(max(law, -v_max), v_max)
+        return a, voltage, current, gap, (command != wanted) or (voltage != law)
+
+    def rhs(X, u):
+        a, voltage, current, _, _ = signals(X, u)
+        out = np.empty(n + 1)
+        out[:n] = Ac @ X[:n] + Bc[:, 0] * a + Bc[:, 1] * float(u[1])
+        out[n] = voltage - R * current
+        return out
+
+    typical = np.concatenate([np.full(n, 1e-3 * z0), [L0 * I0]])
+
+    def jac(X, u):
+        # Central differences, column by column (the clipping makes the law piecewise; n + 1 is a handful of states).
+        J = np.empty((n + 1, n + 1))
+        for k in range(n + 1):
+            h = 1e-7 * max(abs(X[k]), typical[k])
+            hi, lo = X.copy(), X.copy()
+            hi[k] += h
+            lo[k] -= h
+            J[:, k] = (rhs(hi, u) - rhs(lo, u)) / (2 * h)
+        return J
+
+    def gap_of(X, u):
+        return z0 + u[1] - X[0]
+
+    x0 = np.zeros(n + 1)
+    x0[n] = L0 * I0  # lambda at rest: L(z0) I0
+    names = tuple(outer.state_names) + ("flux_linkage",)
+    run = integrate(rhs, jac, gap_of, linear_segments(scenario.times, scenario.values), x0, z0, samples=samples,
+                    max_step=max_step, max_calls=max_calls, method=method, state_names=names)
+    run, values = run.signals(signals)
+    t = run.t
+    voltage, current, gaps = (np.array([v[k] for v in values]) for k in (1, 2, 3))
+    saturated = any(v[4] for v in values)
+    if run.crashed and run.on_event:
+        gaps[-1] = 0.0
+    i_min = int(np.argmin(gaps))
+    errors = gaps - z0
+    swing = N * (current - I0)
+    flux = flux_per_ampere_turn * N * current * z0 / force_gap(gaps, z0, np.maximum)  # B = mu0 N I / (2 z)
+    return NonlinearResult(scenario.name, float(gaps[i_min]), float(t[i_min]), float(np.max(np.abs(swing))),
+                           float(np.max(np.abs(errors))), float(errors[-1]), bool(saturated), run.crashed, run.dropped, float(t[-1]),
+                           z0, N * (i_max - I0), t, gaps, swing, run.failure, voltage, current, flux)
+
