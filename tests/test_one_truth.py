@@ -50,6 +50,9 @@ def test_the_gap_floor_and_the_force_law_are_written_once():
     sources = {p: p.read_text() for p in package.rglob("*.py")}
     floors = [(p.name, line) for p, text in sources.items() for line in text.splitlines() if "0.5 * CONTACT" in line]
     assert len(floors) == 1 and floors[0][0] == "magnet.py", floors
-    # the law itself (or its inverse for K, the operating point's): x * y**2 / z**2 written out, only in model/magnet.py
+    # the law itself, x * y**2 / z**2 written out, only in model/magnet.py; its inverse for K, the operating point's
+    # arithmetic, only in PlantSpec.magnet_at_rest (problem.py: the schema's magnet checks need it without the numerics)
     laws = [(p.name, m.group(0)) for p, text in sources.items() for m in re.finditer(r"\w+ \* [\w()+ ]+\*\*\s?2 / [\w()+ -]+\*\*\s?2", text)]
-    assert laws and {name for name, _ in laws} == {"magnet.py"}, laws
+    assert ("magnet.py", "magnet_constant * ampere_turns**2 / gap**2") in laws and {name for name, _ in laws} == {"magnet.py", "problem.py"}, laws
+    at_rest = sources[package / "problem.py"].split("def magnet_at_rest", 1)[1].split("\n    def ", 1)[0].split("\n@dataclass", 1)[0]
+    assert all(law in at_rest for name, law in laws if name == "problem.py"), laws

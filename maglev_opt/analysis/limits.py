@@ -18,7 +18,7 @@ import numpy as np
 from ..results import RATE, Limit, LimitKey
 
 __all__ = ["ACCURACY", "LimitItem", "LimitSpec", "LimitTable", "TIME_KINDS", "FREQUENCY_KINDS", "POLE_KINDS",
-           "normalized_violation", "max_violation", "time_kinds"]
+           "normalized_violation", "max_violation", "magnet_limits", "time_kinds"]
 
 #: The time limit each peak output of a loop carries (``LoopStructure.peak_outputs``): the hybrid magnet's control
 #: coil and superconducting ramp rate; a normal-conducting magnet's whole current, voltage, flux density and the
@@ -83,11 +83,8 @@ class LimitSpec:
         magnet = problem.section("magnet")
         if not closed:
             gaps = {"gust": lim.gust_gap, "descent": lim.descent_gap, "step": lim.step_gap, "combined": lim.combined_gap}
-            magnet_limits = (_normal_conducting_limits(problem, gaps) if magnet.normal_conducting else
-                             (("coil_current", problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0, "A"),
-                              ("sc_ramp_rate", problem.limits.superconductor_ramp_rate, "A/s")))
             for s in scenarios:
-                for kind, bound, unit in (*magnet_limits, ("gap_error", gaps.get(s, 0.0), "m")):
+                for kind, bound, unit in (*magnet_limits(problem), ("gap_error", gaps.get(s, 0.0), "m")):
                     if bound > 0:
                         items.append(LimitItem(LimitKey(kind, s), bound, "upper", unit))
             for kind, bound, sense, unit in (("Ms", lim.max_sensitivity, "upper", "1"), ("phase_margin", lim.phase_margin, "lower", "rad"),
@@ -113,8 +110,12 @@ class LimitSpec:
         return {"peak_gap_gust": ("gust", "gap_error"), "peak_coil_combined": ("combined", current)}.get(self.objective)
 
 
-def _normal_conducting_limits(problem, gaps: dict) -> tuple[tuple[str, float, str], ...]:
-    """(kind, bound, unit) of a normal-conducting magnet's time limits, each on the deviation from the operating point
+def magnet_limits(problem) -> tuple[tuple[str, float, str], ...]:
+    """(kind, bound, unit) of the magnet's time limits in every scenario (a bound of 0: none), the module loop's and the
+    vehicle's modules' alike.
+
+    The hybrid magnet's: its control coil (limits.coil_ampere_turns, when constraints.coil_limit_scenarios = "all")
+    and its superconductor's ramp rate. A normal-conducting magnet's, each on the deviation from the operating point
     (the peaks are of |deviation|, so each bound is the headroom on the tighter side):
 
     - the whole current |I0 + dI| <= I_max: dI within N (I_max - I0) ampere-turns;
@@ -126,8 +127,12 @@ def _normal_conducting_limits(problem, gaps: dict) -> tuple[tuple[str, float, st
     """
     from ..schema.magnet import normal_conducting_coil
 
+    lim = problem.section("constraints")
+    if not problem.section("magnet").normal_conducting:
+        return (("coil_current", problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0, "A"),
+                ("sc_ramp_rate", problem.limits.superconductor_ramp_rate, "A/s"))
     coil = normal_conducting_coil(problem.section("magnet"), problem.plant)
-    smallest = coil.nominal_gap - max(gaps.values(), default=0.0)
+    smallest = coil.nominal_gap - max(lim.gust_gap, lim.descent_gap, lim.step_gap, lim.combined_gap)
     rate = coil.turns * (coil.voltage_limit - coil.resistance * coil.current_limit) / coil.inductance_at(max(smallest, 1e-3 * coil.nominal_gap))
     return (("current_swing", coil.turns * (coil.current_limit - coil.bias_current), "A"),
             ("voltage", coil.voltage_limit - coil.bias_voltage, "V"),

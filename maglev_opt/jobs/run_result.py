@@ -60,7 +60,7 @@ def summary_units() -> dict:
 
 #: Which verdicts a key's section feeds, for the report's list of assumed values (first match by prefix).
 ASSUMED_VERDICTS = (
-    (("plant.", "loop.", "spec."), "every verdict: the closed form and the tuned gains, both certificates, the vehicle stage and the export"),
+    (("plant.", "loop.", "spec.", "magnet."), "every verdict: the closed form and the tuned gains, both certificates, the vehicle stage and the export"),
     (("uncertainty.",), "the tuning's model set and the robust certificate over the uncertainty box"),
     (("scenarios.", "constraints.", "limits."), "which limits hold: the tuning's, the vehicle stage's and the export's"),
     (("vehicle.frames", "vehicle.magnets", "vehicle."), "the vehicle stage: the car's stability and certificate, its limits at every "
@@ -68,6 +68,14 @@ ASSUMED_VERDICTS = (
     (("ride.",), "ride quality and the frame-body trade; the passing step's arrival times (ride.speed)"),
     (("controller.",), "the export: the sampled design and its limits"),
 )
+
+
+def magnet_description(problem: Problem) -> dict:
+    """A normal-conducting magnet as the report shows it: its kind, its coil at the operating point (SI)."""
+    from ..schema.magnet import normal_conducting_coil
+
+    return {"kind": "normal_conducting", "count": problem.section("magnet").count,
+            **normal_conducting_coil(problem.section("magnet"), problem.plant).to_dict()}
 
 
 def assumed_values(problem: Problem) -> list[dict]:
@@ -347,7 +355,9 @@ class RunResult:
                 "display": dataclasses.asdict(p.display), "has_sweep": p.sweep is not None,
                 "scenarios": dataclasses.asdict(p.scenarios), "limits": dataclasses.asdict(p.limits),
                 "uncertainty": dataclasses.asdict(p.uncertainty), "car": car_description(p)} | (
-                    {"assumed": assumed_values(p)} if p.info.assumed else {})
+                    {"assumed": assumed_values(p)} if p.info.assumed else {}) | (
+                    # a normal-conducting magnet's coil and chopper at the operating point (the hybrid's is the default)
+                    {"magnet": magnet_description(p)} if p.section("magnet").normal_conducting else {})
 
     def to_dict(self) -> dict:
         """summary.json: SI numbers with the ``units`` map; the keys of the run's JSON contract."""

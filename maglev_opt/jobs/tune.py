@@ -10,6 +10,7 @@ from .. import progress
 from ..design.tuning import Tuner, TuneResult, TuneStatus, tuning_leads
 from ..display import Display, limit_pair, told_apart
 from ..model.channels import Controller
+from ..model.loop_model import loop_model
 from ..problem import Problem
 from ..results import Limit, LimitList
 from .analytic import analytic_study, units_map
@@ -66,11 +67,10 @@ class TuneStudy:
 
 def channel_closed_forms(problem: Problem, controller: Controller) -> dict:
     """channel name -> Gains: the worksheet's closed form (the problem's spec) at each channel's own plant."""
-    from ..design.analytic import closed_form_design
+    from ..design.analytic import closed_form_of
 
-    spec = problem.spec
-    return {c.name: closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, spec.bandwidth).gains
-            for c in controller.channels}
+    spec, model = problem.spec, loop_model(problem)
+    return {c.name: closed_form_of(model, spec.damping, spec.bandwidth, c.plant).gains for c in controller.channels}
 
 
 def tuned_design(problem: Problem) -> ControllerTuneResult:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..analysis.limits import magnet_limits
 from ..analysis.responses import simulate, worksheet_scenarios
 from ..analysis.robustness import pade_label
 from ..certify.policy import blockwise_certificate, certify_loop
@@ -120,6 +121,8 @@ class VehicleStudy:
     limits: tuple[Limit, ...] = ()  # the problem's gap and coil limits at every module in every vehicle scenario
     modes: dict = field(default_factory=dict)  # the exact modal loops of the coupled vehicle (physics mode)
     nonlinear_vehicle: dict = field(default_factory=dict)  # the 12 modules on the nonlinear magnets (physics mode)
+    #: scenario -> the magnet limits' kinds the quotient could not read (their outputs see the force-free integrators)
+    unread_limits: dict = field(default_factory=dict)
 
     @property
     def structure(self) -> str:
@@ -143,6 +146,9 @@ class VehicleStudy:
         agreement = self.nonlinear_vehicle.get("small_signal")
         if agreement is not None and not agreement["agrees"]:
             out.append(f"the nonlinear vehicle does not agree with the linear loop within {agreement['tolerance']:g} on small inputs")
+        for scenario, kinds in self.unread_limits.items():
+            out.append(f"{scenario}: the {', '.join(kinds)} limits are not read: the outputs see the decentralized controller's "
+                       "force-free integrators (the magnets' currents drift with them); controller.structure = \"modal\" has none")
         show = Display(self.problem.display)
         out += [f"{c.name} = {v} (bound {b})" for c in self.limits if not c.satisfied for v, b in [limit_pair(c.value, c.bound, c.unit, show)]]
         return out
@@ -402,6 +408,7 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
             motions[name] = _peaks(responses[name], motion_names + ("z_rel",))
             motions[name]["gaps"] = _gap_peaks(responses[name]) if "gap_error_1" in relative.output_names else None
     limits: list = []
+    unread: dict = {}
     if stability["stable"] and problem.mode != "worksheet":
         passing = _passing_step(problem, relative, geo, factor)
         ride_spec = problem.section("ride")
@@ -410,7 +417,7 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
                 vehicle, split, passing.arrival, factor, ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
         motions["step_passing"] = {"arrival_times": [float(t) for t in passing.arrival], "speed": problem.section("ride").speed,
                                    "height_along_axis": float(passing.heights[0])}
-        limits = _module_limits(problem, {**responses, "step_passing": passing}, motions)
+        limits = _module_limits(problem, {**responses, "step_passing": passing}, motions, unread)
         limits = _exact_delay_limits(problem, model, gains, W, names, body, split is not None, limits, motions)
     nonlinear = {}
     # The module check runs one module's own loop on the nonlinear magnet: a channel whose rows are single modules.
@@ -420,7 +427,7 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
         for name in nonlinear_scenarios:
             try:
                 r = simulate_nonlinear_module(model.structure, module_gains, p, list(model.loop_parameters), module_scenarios[name],
-                                              problem.limits.coil_ampere_turns)
+                                              problem.limits.coil_ampere_turns, coil=model.coil)
             except RuntimeError as exc:  # the solver gave up: a failed scenario, recorded, and the study goes on
                 nonlinear[name] = {"passed": False, "failure": str(exc), "crashed": False, "saturated": None,
                                    "min_gap": None, "peak_coil_current": None}
@@ -438,14 +445,16 @@ def vehicle_study(problem: Problem, controller: Controller, *, monte_carlo: bool
         ride["module"] = ride_quality(module_ride, ride_spec, monte_carlo=monte_carlo).to_dict()
     if problem.mode != "worksheet" and stability["stable"]:
         # On the quotient: the force-free integrators are not driven by gaps moving in unison and not seen by these outputs.
+        # (A normal-conducting magnet's current sees them, so it leaves the quotient: the gap alone is read there.)
+        read = {"rms_gap_error": "gap_error_1", "rms_coil_current": "coil_1"}
         v_ride = ride_model(simulated, {f"g{i + 1}": float(factor[i]) for i in range(n_modules)},
-                            {"rms_gap_error": "gap_error_1", "rms_coil_current": "coil_1"}, "ddz",
+                            {k: o for k, o in read.items() if o in simulated.output_names}, "ddz",
                             ride_spec.speed, ride_spec.roughness, ride_spec.cutoff)
         ride["vehicle_heave_in_unison"] = ride_quality(v_ride, ride_spec, monte_carlo=False).to_dict()
         if body.layout.frames and not drives_force_free:
             ride["frame_body_trade"] = _ride_trade(problem, model, body, controller)
     return VehicleStudy(problem, model, controller, vehicle, form, coefficients, cross, responses, stability, motions, lift,
-                        certificate, nonlinear, ride, inertia_of, tuple(limits), modes, nonlinear_vehicle)
+                        certificate, nonlinear, ride, inertia_of, tuple(limits), modes, nonlinear_vehicle, unread)
 
 
 def _unactuated(body, controller: Controller) -> list[dict]:
@@ -484,7 +493,7 @@ def _ride_trade(problem: Problem, model: LoopModel, body, controller: Controller
     gap loop makes the frames follow the guideway more closely and pass more of it to the body through the air springs.
     Eigenvalues only: no certificate is computed for these designs.
     """
-    from ..design.analytic import closed_form_design
+    from ..design.analytic import closed_form_of
     from ..errors import DesignFailure
 
     spec, ride_spec = problem.spec, problem.section("ride")
@@ -495,8 +504,7 @@ def _ride_trade(problem: Problem, model: LoopModel, body, controller: Controller
         bandwidth = spec.bandwidth * factor
         point = {"bandwidth_factor": factor, "bandwidth_hz": bandwidth / (2 * math.pi)}
         try:
-            gains = [closed_form_design(c.plant.mass, c.plant.stiffness, c.plant.current_gain, spec.damping, bandwidth).gains.vector
-                     for c in controller.channels]
+            gains = [closed_form_of(model, spec.damping, bandwidth, c.plant).gains.vector for c in controller.channels]
         except DesignFailure as exc:
             points.append(dict(point, stable=False, reason=str(exc)))
             continue
@@ -565,9 +573,10 @@ def _nonlinear_vehicle(problem: Problem, model: LoopModel, body, gains, channels
     loop = list(model.loop_parameters)
 
     def run(scenario, **options):
-        return simulate_nonlinear_vehicle(model.structure, gains, model.plant, loop, body, scenario, coil, channels=channels, **options)
+        return simulate_nonlinear_vehicle(model.structure, gains, model.plant, loop, body, scenario, coil, channels=channels,
+                                          coil=model.coil, **options)
 
-    if NonlinearVehicleModel(model.structure, gains, model.plant, loop, body, coil, channels).algebraic:
+    if NonlinearVehicleModel(model.structure, gains, model.plant, loop, body, coil, channels, model.coil).algebraic:
         # An ideal loop (no coil lag, no sensor filter) feeds the accelerometers straight through to the coil, so q''
         # solves an algebraic loop through the clipped coil; saturated, it has no solution (measured: Newton, damped or
         # not, fails on the descent of problems/sweep.toml's ideal loop), and no magnet has a coil without inductance.
@@ -712,7 +721,18 @@ def _force_free_split(model: LoopModel, controller: Controller, body):
     (None where it does not: the full loop is certified, no quotient)."""
     if not controller.drives_force_free(body.geometry.axis_rows):
         return None
-    return force_free_split(_force_rows(body), 2 * len(body.dof_names), model.structure.n_states - 2)
+    return _split(model, controller.gains, body)
+
+
+def _split(model: LoopModel, gains, body):
+    """:func:`force_free_split` of the car's states; a normal-conducting magnet's marginal modes hold its flux at
+    Kf x3 (the current its integrator commands), which the split's integrator direction carries."""
+    s = model.structure
+    direction = None
+    if s.normal_conducting:
+        direction = np.zeros(s.n_states - 2)
+        direction[0], direction[1] = 1.0, float(np.atleast_2d(gains)[0, 3])  # (x3, flux, ...): x3 and phi = Kf x3
+    return force_free_split(_force_rows(body), 2 * len(body.dof_names), s.n_states - 2, direction=direction)
 
 
 def _coupled_car(model: LoopModel, gains, body, channels, names) -> StateSpace:
@@ -779,7 +799,7 @@ def _exact_delay_limits(problem: Problem, model: LoopModel, gains, channels, nam
         m = model.with_delay_sections(sections, order)
         car = _coupled_car(m, gains, body, channels, names)
         if quotiented:
-            car = quotient(car, force_free_split(_force_rows(body), 2 * len(body.dof_names), m.structure.n_states - 2))
+            car = quotient(car, _split(m, gains, body))
         scratch: dict = {}
         refined = _module_limits(problem, {"step_passing": _passing_step(problem, _with_relative_heave(car, factor), geo, factor)},
                                  scratch)
@@ -813,7 +833,12 @@ def _plateau_from(response, name: str, t: float, peak: float) -> float | None:
     return first if first < (1.0 - PLATEAU_EARLIER) * t else None
 
 
-def _module_limits(problem: Problem, responses: dict, motions: dict) -> list[Limit]:
+#: The car's output (``<stem>_<module>``, vehicle.coupled_vehicle) that carries each magnet limit's kind.
+CAR_OUTPUT = {"coil_current": "coil", "current_swing": "coil", "voltage": "voltage", "flux_density": "flux_density",
+              "current_rate": "current_rate"}
+
+
+def _module_limits(problem: Problem, responses: dict, motions: dict, unread_limits: dict | None = None) -> list[Limit]:
     """The problem's gap and coil limits at every module, in every vehicle scenario (worst module; exact, no tolerance).
 
     The gap bounds of [constraints] (gust_gap, descent_gap, step_gap for the passing step) and the coil limit
@@ -821,22 +846,28 @@ def _module_limits(problem: Problem, responses: dict, motions: dict) -> list[Lim
     Per-module peaks go into ``motions[scenario]["per_module"]``.
     """
     lim = problem.section("constraints")
-    coil = problem.limits.coil_ampere_turns if lim.coil_limit_scenarios == "all" else 0.0
     gap_bound = {"gust": lim.gust_gap, "descent": lim.descent_gap, "step_passing": lim.step_gap}
+    # The magnet's own limits (analysis.limits.magnet_limits, the module loop's) read on the car's outputs that carry them.
+    magnet = [(CAR_OUTPUT[kind], kind, bound, unit) for kind, bound, unit in magnet_limits(problem) if kind in CAR_OUTPUT]
     out = []
     for name, response in responses.items():
         modules = range(1, magnet_count(response.system) + 1)
-        found = response.peaks([f"{what}_{i}" for what in ("gap_error", "coil") for i in modules])
-        per = {what: [found[f"{what}_{i}"] for i in modules] for what in ("gap_error", "coil")}
+        # An output that sees the force-free integrators is not on the quotient the stage simulates (a normal-conducting
+        # magnet's current follows its integrator's command): its limit cannot be read there, which is a failure.
+        unread = sorted({kind for what, kind, bound, _ in magnet if bound > 0 and f"{what}_1" not in response.system.output_names})
+        if unread and unread_limits is not None:
+            unread_limits[name] = unread
+        stems = ("gap_error",) + tuple(what for what, *_ in magnet if f"{what}_1" in response.system.output_names)
+        found = response.peaks([f"{what}_{i}" for what in stems for i in modules])
+        per = {what: [found[f"{what}_{i}"] for i in modules] for what in stems}
         motions.setdefault(name, {})["per_module"] = {
             k: [{"time": float(t), "peak": abs(float(v))} for t, v in vals] for k, vals in per.items()}
-        for what, bound, unit in (("gap_error", gap_bound.get(name, 0.0), "m"), ("coil", coil, "A")):
-            if bound <= 0:
+        for what, kind, bound, unit in (("gap_error", "gap_error", gap_bound.get(name, 0.0), "m"), *magnet):
+            if bound <= 0 or what not in per:
                 continue
             sizes = [abs(v) for _, v in per[what]]
             worst = first_of_extreme(sizes)  # the first of mirror-image modules that tie to rounding
             t, v = per[what][worst][0], max(sizes)
-            kind = {"gap_error": "gap_error", "coil": "coil_current"}[what]
             limit = Limit.check(LimitKey(kind, name, module=worst + 1), abs(v), bound, "upper", unit, time=t, active=False)
             out.append(replace(limit, plateau_from=_plateau_from(response, f"{what}_{worst + 1}", t, abs(v))))
     return out

@@ -27,7 +27,7 @@ Kz (x - g) + KIc dI = KIc phi. As wc grows, dI -> Ic and the loop is the hybrid'
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache
 
 import casadi as ca
@@ -89,6 +89,13 @@ class LoopStructure:
     @property
     def normal_conducting(self) -> bool:
         return self.magnet == "normal_conducting"
+
+    @property
+    def controller(self) -> LoopStructure:
+        """The structure whose loop, on a unit mass with no magnet, is this loop's controller (the car's channels): the
+        loop itself, or for a normal-conducting magnet the hybrid's with an ideal coil (the same gap, velocity,
+        acceleration and integral law, Ic = Kf e_c + Kf x3; the magnet's current is the car's electrical state)."""
+        return replace(self, magnet="hybrid") if self.normal_conducting else self
 
     @property
     def loop_names(self) -> tuple[str, ...]:

@@ -220,6 +220,11 @@ class _Page:
     def _magnet(self) -> str:
         return escape(str(self.n.get("problem/car/magnet_word") or "magnet"))
 
+    def _coil(self) -> str:
+        """What the car's coil_i outputs are: the hybrid magnet's control coil, or a normal-conducting magnet's whole
+        current's swing from its operating point."""
+        return "current swing" if self.n.get("problem/magnet/kind") == "normal_conducting" else "control coil"
+
     def stage_note(self, stage: str) -> str:
         st = self.s["stages"].get(stage)
         if not st:
@@ -707,8 +712,9 @@ class _Page:
             c = f"{b}/nonlinear_vehicle/small_signal/scenarios/{scen}"
             agreement.append(f"{escape(scen)} x {n(f'{c}/scale')}: gap {n(f'{c}/gap_error', 2)}, coil {n(f'{c}/coil', 2)}")
         s = f"{b}/nonlinear_vehicle/small_signal"
-        return (f"<h4>{self._car(True)} on the nonlinear magnets (coupled rigid body, K I^2/z^2 at each {self._magnet()}, coils clipped)</h4>"
-                + _table(["scenario", "smallest gap (worst module)", "peak |gap error|", "peak control coil", "saturated", "passed",
+        return (f"<h4>{self._car(True)} on the nonlinear magnets (coupled rigid body, K I^2/z^2 at each {self._magnet()}, "
+                + ("its circuit on a chopper, voltage and current clipped" if self._coil() == "current swing" else "coils clipped") + ")</h4>"
+                + _table(["scenario", "smallest gap (worst module)", "peak |gap error|", f"peak {self._coil()}", "saturated", "passed",
                           "failure"], rows)
                 + (f"<p>Agreement with the linear coupled loop on small inputs ({n.text(f'{s}/measure')}; tolerance "
                    f"{n(f'{s}/tolerance')}): " + "; ".join(agreement) + f", {n.text(f'{s}/agrees', css=True)}.</p>" if agreement else ""))
@@ -741,7 +747,7 @@ class _Page:
                 row("certificate", lambda b, v: f"{n.text(f'{b}/certificate/status', css=True)}, {n(f'{b}/certificate/decay_rate', 5)}"),
                 row("marginal (force-free) integrators", lambda b, v: n(f"{b}/stability/marginal_modes/count")),
                 row("worst gap error, any scenario", worst("m")),
-                row("worst control coil, any scenario", worst("A")),
+                row(f"worst {self._coil()}, any scenario", worst("A")),
                 row("RMS gap error, heave in unison at speed", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/rms_gap_error")),
                 row("Wk-weighted RMS acceleration", lambda b, v: n(f"{b}/ride/vehicle_heave_in_unison/exact/weighted_rms_acceleration"))]
         return ("<h3>Controller structures side by side on the vehicle</h3><p>Decentralized: one loop per magnet, "
@@ -815,7 +821,7 @@ class _Page:
                 + (f"<p>The passing step on the problem's own delay model "
                    f"({escape(str((n.get(step) or [{}])[0].get('delay_model', '')))}), before its refinement to the exact "
                    f"delay: {before}.</p>" if before else "")
-                + (f"<h4>Peaks per {self._magnet()} 1..{n.get('problem/car/magnets')}</h4>" + _table(["scenario", "|gap error|", "|control coil|"], per) if per else ""))
+                + (f"<h4>Peaks per {self._magnet()} 1..{n.get('problem/car/magnets')}</h4>" + _table(["scenario", "|gap error|", f"|{self._coil()}|"], per) if per else ""))
 
     def sweep(self) -> str:
         n = self.n

@@ -74,16 +74,20 @@ def _tune(result: RunResult, out: Path) -> list[FigureRecord]:
     if ev.stable:
         responses["tuned"] = ev.responses
     status = tune.result.status.value
+    coil = "the magnet's current swing" if p.section("magnet").normal_conducting else "control-coil ampere-turns"
     if tune.modal:
         title = f"Tuned modal design ({status}), {tune.lead_channel} channel, against the closed form: {p.name}"
-        caption = (f"Gap error and control-coil ampere-turns of the modal design's {tune.lead_channel} channel (the loop the gust and "
+        caption = (f"Gap error and {coil} of the modal design's {tune.lead_channel} channel (the loop the gust and "
                    "the uniform guideway reach) and of the closed-form design in every scenario (nominal plant, exact responses)")
     else:
         title = (f"Tuned ({status}) against closed-form design: {p.name}" if ev.stable else
                  f"Closed-form design only: the tuned design ({status}) is unstable, its responses diverge")
-        caption = ("Gap error and control-coil ampere-turns of the tuned and the closed-form design in every scenario "
+        caption = (f"Gap error and {coil} of the tuned and the closed-form design in every scenario "
                    "(nominal plant, exact responses; dashed red: the coil limit where a response comes near it)")
-    names = figures.save(figures.design_comparison(responses, d.length, d.ampere_turns, p.limits.coil_ampere_turns, title),
+    from ..analysis.limits import magnet_limits
+
+    current_limit = next(bound for kind, bound, _ in magnet_limits(p) if kind in ("coil_current", "current_swing"))
+    names = figures.save(figures.design_comparison(responses, d.length, d.ampere_turns, current_limit or p.limits.coil_ampere_turns, title),
                          out, "design_comparison")
     return records(names, "tune", {"design_comparison": caption})
 

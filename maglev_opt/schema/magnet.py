@@ -17,8 +17,8 @@ from ..errors import ProblemError
 from ..problem import key
 
 #: The keys only a normal-conducting magnet reads.
-NORMAL_CONDUCTING_KEYS = ("turns", "resistance", "inductance", "voltage_limit", "current_limit", "saturation_flux_density",
-                          "current_loop", "current_loop_bandwidth")
+NORMAL_CONDUCTING_KEYS = ("count", "turns", "resistance", "inductance", "voltage_limit", "current_limit",
+                          "saturation_flux_density", "current_loop", "current_loop_bandwidth")
 #: mu0 [H/m]: the flux density of an ideal magnetic circuit, B = mu0 N I / (2 z) (two air gaps in series, iron of no
 #: reluctance), behind the inductance L(z) = 2 K N^2 / z that follows from the force law's constant K = mu0 A / 4.
 MU0 = 4e-7 * math.pi
@@ -29,12 +29,16 @@ class MagnetSpec:
     kind: str = key(str, "hybrid", choices=("hybrid", "normal_conducting"),
                     doc="hybrid: the worksheet's superconducting integrator beside a control coil; normal_conducting: one coil "
                         "on a voltage-limited chopper, the integrator in the controller, the current an electrical state")
+    count: int = key(int, 1, minimum=1, maximum=1000,
+                     doc="normal_conducting: how many magnets share the plant's load (plant.mass is what the loop carries, the "
+                         "car's; each of its magnets carries 1/count of it): the coil keys are one magnet's, and so is its "
+                         "ideal inductance 2 (K / count) N^2 / z0")
     turns: float = key(U.DIMENSIONLESS, 0.0, nonnegative=True, example="250",
                        doc="normal_conducting: the coil's turns N (its current is plant.nominal_ampere_turns / N at the operating point)")
     resistance: float = key(U.RESISTANCE, 0.0, nonnegative=True, example='"0.4 ohm"', doc="normal_conducting: the coil's resistance R")
     inductance: float = key(U.INDUCTANCE, 0.0, nonnegative=True, example='"60 mH"',
                             doc="normal_conducting: the coil's inductance L0 at the nominal gap (L(z) = L0 z0 / z); 0: that of an "
-                                "ideal magnetic circuit, 2 K N^2 / z0 from the force law's constant K")
+                                "ideal magnetic circuit, 2 K N^2 / z0 from one magnet's force-law constant K")
     voltage_limit: float = key(U.VOLTAGE, 0.0, nonnegative=True, example='"440 V"',
                                doc="normal_conducting: the chopper's largest voltage |V| (its DC link)")
     current_limit: float = key(U.CURRENT, 0.0, nonnegative=True, example='"80 A"',
@@ -150,7 +154,7 @@ def normal_conducting_coil(spec: MagnetSpec, plant) -> NormalConductingCoil:
         raise ValueError("a normal-conducting magnet needs the plant's nominal gap")
     _, gap, ampere_turns, constant = rest
     N = spec.turns
-    inductance = spec.inductance or 2.0 * constant * N**2 / gap
+    inductance = spec.inductance or 2.0 * constant / spec.count * N**2 / gap  # one of the count magnets' K
     wc = spec.current_loop_bandwidth if spec.current_loop else spec.resistance / inductance
     return NormalConductingCoil(
         turns=N, resistance=spec.resistance, inductance=inductance, nominal_gap=gap, bias_current=ampere_turns / N,

@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.closed_loop import LoopStructure, StateSpace
-from ._car import N_LOADS, CarParameters, LinearMagnets, car_equations
+from ._car import N_LOADS, CarParameters, LinearCoils, LinearMagnets, car_equations, magnet_of_channel
 
 
 def _blocks(mass_matrix: np.ndarray, axis_rows: np.ndarray, channels: np.ndarray) -> tuple | None:
@@ -70,7 +70,7 @@ def _pattern(row_blocks: tuple, column_blocks: tuple) -> ca.Sparsity:
 
 @cache
 def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: int, n_channels: int | None = None,
-                             blocks: tuple | None = None) -> ca.Function:
+                             blocks: tuple | None = None, per_module: tuple[int, ...] | None = None) -> ca.Function:
     """CasADi Function ``coupled_vehicle(gains, loop, magnet, mass_matrix, axis_rows, passive_stiffness, passive_damping, load_rows,
     channels, passive_rail)`` -> A, B, C, D.
 
@@ -93,11 +93,15 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
     Outputs (q, gap_error_i, coil_i, sc_i, q''): coil_i the module's control-coil ampere-turns, sc_i its
     superconducting (integral) share, both summed over the channels.
 
+    A normal-conducting magnet (``structure.normal_conducting``; ``loop`` then holds its coil's parameters): the states
+    end with each magnet's flux state, coil_i is the magnet's whole current's swing, sc_i the integrator's share of its
+    command, and the outputs end with each magnet's voltage_i, flux_density_i and current_rate_i (:class:`LinearCoils`).
+
     ``blocks`` (from :func:`_blocks`): mass_matrix, axis_rows and channels are then block-sparse inputs, one block per
     carrier group, and the accelerations are eliminated block by block.
     """
     n_ch = n_modules if n_channels is None else n_channels
-    gains, loop = ca.SX.sym("gains", 4, n_ch), ca.SX.sym("loop", 3)
+    gains, loop = ca.SX.sym("gains", 4, n_ch), ca.SX.sym("loop", structure.n_loop)
     magnet = ca.SX.sym("magnet", n_modules, 2)
     if blocks is None:
         M = ca.SX.sym("mass_matrix", n_dof, n_dof)
@@ -112,9 +116,13 @@ def coupled_vehicle_function(structure: LoopStructure, n_modules: int, n_dof: in
     Cp = ca.SX.sym("passive_damping", n_dof, n_dof)
     L = ca.SX.sym("load_rows", n_dof, N_LOADS)
     Rp = ca.SX.sym("passive_rail", n_dof, n_modules)
-    car = car_equations(structure, CarParameters(gains, loop, M, J, Wc, Kp, Cp, L, Rp), LinearMagnets(magnet), n_modules, n_dof, n_ch)
+    magnets = LinearCoils(magnet, loop[3:]) if structure.normal_conducting else LinearMagnets(magnet)
+    car = car_equations(structure, CarParameters(gains, loop, M, J, Wc, Kp, Cp, L, Rp), magnets, n_modules, n_dof, n_ch, per_module)
     s = car.signals
-    xdot, out = car.explicit(car.xdot, ca.vertcat(s["q"], s["gap_errors"], s["coil_command"], s["sc"], car.W))
+    outputs = [s["q"], s["gap_errors"], s.get("current", s["coil_command"]), s["sc"], car.W]
+    if structure.normal_conducting:
+        outputs += [s["voltage"], s["flux_density"], s["current_rate"]]
+    xdot, out = car.explicit(car.xdot, ca.vertcat(*outputs))
     X, U = car.X, car.U
     mats = [ca.jacobian(xdot, X), ca.jacobian(xdot, U), ca.jacobian(out, X), ca.jacobian(out, U)]
     mats = [ca.substitute(Mx, ca.vertcat(X, U), ca.SX.zeros(X.numel() + U.numel())) for Mx in mats]
@@ -142,7 +150,8 @@ def coupled_vehicle(structure: LoopStructure, gains, loop, magnet, mass_matrix, 
     per_channel = np.tile(gains, (n_ch, 1)) if gains.ndim == 1 else gains
     mass_matrix = np.asarray(mass_matrix, dtype=float)
     blocks = _blocks(mass_matrix, axis_rows, channels)
-    f = coupled_vehicle_function(structure, n_modules, n_dof, n_ch, blocks)
+    per_module = magnet_of_channel(channels) if structure.normal_conducting else None
+    f = coupled_vehicle_function(structure, n_modules, n_dof, n_ch, blocks, per_module)
     magnet = np.asarray(magnet, dtype=float)
     magnet = np.tile(magnet, (n_modules, 1)) if magnet.ndim == 1 else magnet.reshape(n_modules, 2)
     sparse = [np.asarray(X, dtype=float) for X in (mass_matrix, axis_rows, channels)]
@@ -155,8 +164,17 @@ def coupled_vehicle(structure: LoopStructure, gains, loop, magnet, mass_matrix, 
     A, B, C, D = (np.array(Mx, dtype=float) for Mx in f(per_channel.T, *args, sparse[2], rail))
     ctrl = structure.state_names[2:]
     names = channel_names or tuple(str(i + 1) for i in range(n_ch))
+    modules = range(1, n_modules + 1)
     states = dof_names + tuple(f"d{d}" for d in dof_names) + tuple(f"{s}_{c}" for c in names for s in ctrl)
-    inputs = load_names + tuple(f"g{i + 1}" for i in range(n_modules))
-    outputs = (dof_names + tuple(f"gap_error_{i + 1}" for i in range(n_modules)) + tuple(f"coil_{i + 1}" for i in range(n_modules))
-               + tuple(f"sc_{i + 1}" for i in range(n_modules)) + tuple(f"dd{d}" for d in dof_names))
+    inputs = load_names + tuple(f"g{i}" for i in modules)
+    outputs = (dof_names + tuple(f"gap_error_{i}" for i in modules) + tuple(f"coil_{i}" for i in modules)
+               + tuple(f"sc_{i}" for i in modules) + tuple(f"dd{d}" for d in dof_names))
+    if structure.normal_conducting:
+        if per_module is None:  # the magnets' flux states after every channel's controller
+            states = states[:2 * len(dof_names)] + tuple(f"{s}_{c}" for c in names for s in structure.controller.state_names[2:])
+            states += tuple(f"flux_{i}" for i in modules)
+        else:  # each channel's (its magnet's) in the module loop's order
+            states = states[:2 * len(dof_names)] + tuple(
+                f"{s}_{c}" if s != "flux" else f"flux_{per_module[j] + 1}" for j, c in enumerate(names) for s in ctrl)
+        outputs += tuple(f"{kind}_{i}" for kind in ("voltage", "flux_density", "current_rate") for i in modules)
     return StateSpace(A, B, C, D, states, inputs, outputs)

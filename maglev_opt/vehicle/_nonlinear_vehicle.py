@@ -43,7 +43,7 @@ import scipy.sparse
 from ..analysis.responses import Scenario, simulate
 from ..model.closed_loop import BufferedFunction, LoopStructure
 from ..model.magnet import OperatingPoint
-from ._car import CarParameters, Magnets, car_equations
+from ._car import CarParameters, Coils, Magnets, car_equations, magnet_of_channel
 from ._geometry import VehicleBody
 from ._integrate import RunStopped, Segment, integrate, linear_segments
 from ._passing import passing_step
@@ -54,6 +54,7 @@ NONLINEAR_VEHICLE_UNITS = {
     "min_gap": "m", "min_gap_time": "s", "peak_gap_error": "m", "final_gap_error": "m", "peak_coil_current": "A",
     "peak_sc_current": "A", "end_time": "s", "nominal_gap": "m", "coil_limit": "A", "worst_min_gap": "m",
     "worst_peak_gap_error": "m", "worst_peak_coil_current": "A", "wall_time_s": "s", "rhs_calls": "1",
+    "peak_voltage": "V", "peak_current": "A", "worst_peak_voltage": "V",
 }
 
 
@@ -156,7 +157,7 @@ class NonlinearVehicleModel:
     """
 
     def __init__(self, structure: LoopStructure, gains, plant: OperatingPoint, loop, body: VehicleBody, coil_limit: float,
-                 channels=None):
+                 channels=None, coil=None):
         if not plant.has_nonlinear_model:
             raise ValueError("the nonlinear magnet needs plant.nominal_gap (and Kz, KIc or first principles)")
         J = np.asarray(body.geometry.axis_rows, dtype=float)
@@ -169,8 +170,10 @@ class NonlinearVehicleModel:
         per_channel = np.tile(gains, (n_ch, 1)) if gains.ndim == 1 else gains
         if per_channel.shape != (n_ch, 4):
             raise ValueError(f"gains must be one [Ka, Kv, Ki, Kf] or one row per channel ({n_ch}), not {gains.shape}")
-        n_c = structure.n_states - 2
-        N = 2 * n_dof + n_ch * n_c
+        n_c = structure.controller.n_states - 2
+        if structure.normal_conducting and coil is None:
+            raise ValueError("a normal-conducting car needs its magnets' coil (NormalConductingCoil)")
+        N = 2 * n_dof + n_ch * n_c + (n_mod if structure.normal_conducting else 0)
         self.n_modules, self.n_dof, self.n_channels, self.n_states = n_mod, n_dof, n_ch, N
         self.J, self.channels, self.coil_limit = J, Wc, float(coil_limit)
         # Each module: its share of the problem's magnet at its own gap and the loop's ampere-turns, so its
@@ -183,12 +186,21 @@ class NonlinearVehicleModel:
         self._a_ref = float(np.sum(self.F_m)) / float(np.max(np.diag(body.mass_matrix)))
         params = CarParameters(ca.DM(per_channel.T), ca.DM(np.asarray(loop, dtype=float)), *(_numeric(a) for a in (
             body.mass_matrix, J, Wc, body.passive_stiffness, body.passive_damping, body.load_rows, body.passive_rail)))
-        car = car_equations(structure, params, Magnets(ca.DM(self.F_m), ca.DM(self.z0), self.I0, self.coil_limit), n_mod, n_dof, n_ch)
+        self.coil = coil
+        if structure.normal_conducting:  # each magnet's coil the problem's, its flux linkage a state (Coils)
+            self.coil_limit = coil.turns * (coil.current_limit - coil.bias_current)
+            magnets = Coils(ca.DM(self.F_m), ca.DM(self.z0), coil)
+        else:
+            magnets = Magnets(ca.DM(self.F_m), ca.DM(self.z0), self.I0, self.coil_limit)
+        per_module = magnet_of_channel(Wc) if structure.normal_conducting else None
+        car = car_equations(structure, params, magnets, n_mod, n_dof, n_ch, per_module)
         X, U, W, sig = car.X, car.U, car.W, car.signals
-        signals = ca.vertcat(sig["gap"], sig["coil"], sig["coil_command"], sig["sc"])
-        # The accelerometers reach the coil command straight through (no coil lag, no sensor filter): q'' then solves
-        # an algebraic loop through the clipped coil and the force law, iterated by Newton's method (_newton).
-        self.algebraic = bool(ca.depends_on(ca.vertcat(sig["coil_command"], sig["sc"]), W))
+        self.signal_names = ("gap", "coil", "coil_command", "sc") + (("voltage", "current") if coil is not None else ())
+        signals = ca.vertcat(*[sig[k] for k in self.signal_names])
+        # The accelerometers reach the magnets' force straight through (no coil lag, no sensor filter, the hybrid
+        # magnet): q'' then solves an algebraic loop through the clipped coil and the force law, iterated by Newton's
+        # method (_newton). A normal-conducting magnet's force is its flux's: the loop goes through its state.
+        self.algebraic = bool(ca.depends_on(sig["force"], W))
         # Evaluated on owned numpy buffers (CasADi's FunctionBuffer): a plain call converts its arguments, 30-70 us
         # against the evaluation's 1-2 us, and the integrator calls these thousands of times a run.
         if self.algebraic:
@@ -202,8 +214,10 @@ class NonlinearVehicleModel:
             self._rhs = _Compiled([X, U], [xdot])
             self._jac = _Compiled([X, U], [ca.jacobian(xdot, X), ca.jacobian(xdot, U)])
             self._signals = _Compiled([X, U], [solved_signals, acceleration])
+        controller = (structure if per_module is not None else structure.controller).state_names[2:]
         self.state_names = (body.dof_names + tuple(f"d{d}" for d in body.dof_names)
-                            + tuple(f"{s}_{c + 1}" for c in range(n_ch) for s in structure.state_names[2:]))
+                            + tuple(f"{s}_{c + 1}" for c in range(n_ch) for s in controller)
+                            + (tuple(f"flux_{i + 1}" for i in range(n_mod)) if structure.normal_conducting and per_module is None else ()))
         self.newton_iterations = 0  # total over all solves (diagnostic)
 
     # ----------------------------------------------------------------- the algebraic loop
@@ -252,15 +266,17 @@ class NonlinearVehicleModel:
         return self._jac(X, u, sparse=sparse)
 
     def signals(self, X: np.ndarray, u: np.ndarray) -> dict:
-        """Per-module gap (unclamped), control-coil ampere-turns (clipped), its unclipped command, superconducting share; q''."""
+        """Per-module gap (unclamped), control-coil ampere-turns (clipped), its unclipped command, superconducting share; q''.
+        A normal-conducting magnet: ``coil`` its ampere-turns' swing N (I - I0), ``coil_command`` the channels' allocated
+        command's coil part, and its chopper's ``voltage`` and coil ``current`` [A]."""
         n = self.n_modules
         if self.algebraic:
             W = self._newton(X, u)
             values, = self._signals(X, u, W)
         else:
             values, W = self._signals(X, u)
-        gap, coil, command, sc = (values[k * n:(k + 1) * n] for k in range(4))
-        return {"gap": gap, "coil": coil, "coil_command": command, "sc": sc, "acceleration": W}
+        out = {name: values[k * n:(k + 1) * n] for k, name in enumerate(self.signal_names)}
+        return out | {"acceleration": W}
 
 
 @dataclass(frozen=True)
@@ -290,6 +306,9 @@ class NonlinearVehicleResult:
     failed_module: int | None = None  # the module (1-based) whose gap hit contact or drop
     rhs_calls: int = 0
     wall_time_s: float = 0.0
+    #: A normal-conducting car's chopper voltages and coil currents [A], (len(t), n); None for the hybrid magnet.
+    voltage: np.ndarray | None = field(default=None, repr=False)
+    current: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def passed(self) -> bool:
@@ -312,13 +331,15 @@ class NonlinearVehicleResult:
                 "worst_peak_coil_current": float(self.peak_coil_current.max()),
                 "end_time": self.end_time,
                 "nominal_gap": float(self.nominal_gap[0]) if np.all(self.nominal_gap == self.nominal_gap[0]) else per(self.nominal_gap), "coil_limit": self.coil_limit,
-                "rhs_calls": self.rhs_calls, "wall_time_s": self.wall_time_s, "units": dict(NONLINEAR_VEHICLE_UNITS)}
+                "rhs_calls": self.rhs_calls, "wall_time_s": self.wall_time_s, "units": dict(NONLINEAR_VEHICLE_UNITS)} | (
+                {"peak_voltage": per(np.abs(self.voltage).max(axis=0)), "peak_current": per(self.current.max(axis=0)),
+                 "worst_peak_voltage": float(np.abs(self.voltage).max())} if self.voltage is not None else {})
 
 
 def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: OperatingPoint, loop, body: VehicleBody,
                                scenario: Scenario | GuidewaySteps, coil_limit: float, *, channels=None, samples: int = 2000,
                                max_step: float = 0.02, rtol: float = 1e-7, atol: float = 1e-9, max_calls: int = 200_000,
-                               method: str = "LSODA") -> NonlinearVehicleResult:
+                               method: str = "LSODA", coil=None) -> NonlinearVehicleResult:
     """Simulate the coupled vehicle on the nonlinear magnets from its equilibrium (see the module docstring).
 
     Parameters
@@ -352,7 +373,7 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
         A stiff-capable solve_ivp method; it gets the analytic Jacobian. Radau takes over a segment LSODA fails on.
     """
     started = time.monotonic()
-    model = NonlinearVehicleModel(structure, gains, plant, loop, body, coil_limit, channels)
+    model = NonlinearVehicleModel(structure, gains, plant, loop, body, coil_limit, channels, coil)
     n, nd, nL = model.n_modules, model.n_dof, len(LOAD_NAMES)
     z0 = model.z0
 
@@ -373,11 +394,15 @@ def simulate_nonlinear_vehicle(structure: LoopStructure, gains, plant: Operating
     i_min = np.argmin(gap, axis=0)
     errors = gap - z0
     saturated = np.max(np.abs(coil), axis=0) >= model.coil_limit * (1 - 1e-12)
+    voltage = current = None
+    if model.coil is not None:  # the chopper at its voltage, or the command at its current limit
+        voltage, current = (np.array([s[k] for s in signals]).reshape(len(t), n) for k in ("voltage", "current"))
+        saturated = (np.abs(voltage).max(axis=0) >= model.coil.voltage_limit * (1 - 1e-12)) | (current.max(axis=0) >= model.coil.current_limit * (1 - 1e-12))
     label = "decentralized" if channels is None or np.array_equal(model.channels, np.eye(n)) else f"{model.n_channels} channels"
     return NonlinearVehicleResult(
         scenario.name, label, gap.min(axis=0), t[i_min], np.abs(errors).max(axis=0), errors[-1], np.abs(coil).max(axis=0),
         np.abs(sc).max(axis=0), saturated, run.crashed, run.dropped, float(t[-1]), z0, model.coil_limit, t, gap, coil, sc,
-        run.X[:, :nd], run.failure, failed_module, run.rhs_calls, time.monotonic() - started)
+        run.X[:, :nd], run.failure, failed_module, run.rhs_calls, time.monotonic() - started, voltage, current)
 
 
 #: Small-signal agreement the nonlinear vehicle must reach with the linear coupled loop (relative to each signal's peak,

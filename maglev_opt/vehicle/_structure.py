@@ -45,8 +45,14 @@ class ForceFreeSplit:
         return np.concatenate([self.body_block, *self.free_blocks]) if self.free_blocks else self.body_block
 
 
-def force_free_split(axis_rows: np.ndarray, n_body_states: int, n_controller: int, integrator: int = 0) -> ForceFreeSplit:
-    """The split for modules whose controllers (``n_controller`` states each, contiguous) follow ``n_body_states`` body states."""
+def force_free_split(axis_rows: np.ndarray, n_body_states: int, n_controller: int, integrator: int = 0,
+                     direction: np.ndarray | None = None) -> ForceFreeSplit:
+    """The split for modules whose controllers (``n_controller`` states each, contiguous) follow ``n_body_states`` body states.
+
+    ``direction`` (n_controller): a module's states along its marginal mode, where it is not the integrator state alone
+    (a normal-conducting magnet's flux follows its integrator's command, phi = Kf x3 at rest); the module's block is
+    then an orthonormal basis whose ``integrator``-th column is that direction (default: the integrator's unit vector).
+    """
     n_modules = axis_rows.shape[0]
     U, sv, _ = np.linalg.svd(axis_rows, full_matrices=True)
     rank = int(np.sum(sv > 1e-9 * sv[0]))
@@ -54,7 +60,13 @@ def force_free_split(axis_rows: np.ndarray, n_body_states: int, n_controller: in
     n = n_body_states + n_modules * n_controller
     T = np.zeros((n, n))
     T[:n_body_states, :n_body_states] = np.eye(n_body_states)
-    T[n_body_states:, n_body_states:] = np.kron(V, np.eye(n_controller))
+    Q = np.eye(n_controller)
+    if direction is not None:
+        d = np.asarray(direction, dtype=float)
+        Q, _ = np.linalg.qr(np.column_stack([d, np.eye(n_controller)]))
+        Q = Q * np.sign(Q[:, 0] @ d)  # the first column +d / |d|
+        Q = np.roll(Q, integrator, axis=1)
+    T[n_body_states:, n_body_states:] = np.kron(V, Q)
 
     def states(k):
         return n_body_states + k * n_controller + np.arange(n_controller)
