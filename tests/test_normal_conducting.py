@@ -220,8 +220,8 @@ def test_the_peaks_of_every_limited_output_are_the_matrix_exponential_peaks(tmp_
     system = StateSpace(A, B, C, D, s.state_names, output_names=s.peak_outputs)
     for scenario in scenarios.values():
         for o, kind in enumerate(time_kinds(s)):
-            best = max((abs(ExactPeaks(system, s.peak_outputs, samples_per_second=1e5 if v.horizon < 2 else 2e4).peaks(v)[s.peak_outputs[o]][1])
-                        for v in (scenario, *scenario.variants)))
+            best = max(abs(ExactPeaks(system, s.peak_outputs, samples_per_second=1e5 if v.horizon < 2 else 2e4).peaks(v)[s.peak_outputs[o]][1])
+                        for v in (scenario, *scenario.variants))
             assert found.value[(scenario.name, kind)][0] == pytest.approx(best, rel=1e-9), (scenario.name, kind)
 
 

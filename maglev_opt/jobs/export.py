@@ -187,6 +187,9 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
     ExportResult
         ``status`` is ok, limits_not_met, proof_failed or unstable; controller.json is its ``to_dict``.
     """
+    from ..schema.magnet import refuse_normal_conducting
+
+    refuse_normal_conducting(problem, "export")
     if retune not in RETUNE:
         raise ValueError(f"retune must be one of {', '.join(RETUNE)}, not {retune!r}")
     if controller.gains is None:

@@ -205,8 +205,9 @@ def car_equations(structure: LoopStructure, p: CarParameters, magnets, n_magnets
         # Module j's states (x3_j, electrical_j, the rest of its controller): the module loop's order.
         X, xdot = [q, dq], [dq, W]
         for j, m in enumerate(magnet_of_channel):
-            X += [xc[j * n_c], xe[m], xc[j * n_c + 1:(j + 1) * n_c]]
-            xdot += [ctrl_rates[j][0], electrical_rates[m], ctrl_rates[j][1:]]
+            # (row slices: a 1 x 1 SX sliced [1:] is 1 x 0, which vertcat counts as a row)
+            X += [xc[j * n_c, :], xe[m, :], xc[j * n_c + 1:(j + 1) * n_c, :]]
+            xdot += [ctrl_rates[j][0, :], electrical_rates[m, :], ctrl_rates[j][1:, :]]
         return CarEquations(ca.vertcat(*X), ca.vertcat(loads, g), W, ca.vertcat(*xdot), ca.mtimes(M, W) - generalized, signals)
     return CarEquations(ca.vertcat(q, dq, xc, xe), ca.vertcat(loads, g), W, ca.vertcat(dq, W, *ctrl_rates, electrical_rates),
                         ca.mtimes(M, W) - generalized, signals)
