@@ -53,6 +53,9 @@ def time_structure(loop, order: int = TIME_PADE_ORDER) -> LoopStructure:
 def delay_label(loop, order: int = TIME_PADE_ORDER) -> str:
     if loop.delay <= 0:
         return "no delay"
+    if not any(peak_shifted(time_structure(loop, order))):  # a normal-conducting loop: every row where it is
+        return (f"Pade-{order} (modal realization) of the {loop.delay:g} s delay; the voltage and the current rate carry "
+                f"the delayed command beside the states, each peak checked against Pade-{REFERENCE_PADE_ORDER}")
     return (f"Pade-{order} (modal realization) of the {loop.delay:g} s delay; rows that are the delayed signal "
             f"itself read before it, T later")
 

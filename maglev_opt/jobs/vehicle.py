@@ -21,12 +21,14 @@ from ..problem import Problem
 from ..results import RATE, Limit, LimitKey, first_of_extreme
 from ..schema._layout import suspension_matrix
 from ..vehicle import (
+    CIRCUIT_UNITS,
     GAIN_NAMES,
     N_MODULES,
     NONLINEAR_UNITS,
     NONLINEAR_VEHICLE_UNITS,
     RIDE_UNITS,
     SMALL_SIGNAL_OPTIONS,
+    VEHICLE_CIRCUIT_UNITS,
     BodyInertia,
     Controller,
     ForceFreeSplit,
@@ -154,8 +156,10 @@ class VehicleStudy:
         return out
 
     def to_dict(self) -> dict:
-        units = {"gains": {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m"}, "motions": MOTION_UNITS, "nonlinear": NONLINEAR_UNITS,
-                 "ride": RIDE_UNITS, "nonlinear_vehicle": NONLINEAR_VEHICLE_UNITS, "coefficients": "kg (heave, sway) and kg*m (pitch, yaw)", "cross_terms": "N*m/rad",
+        circuit = self.model.coil is not None  # a normal-conducting magnet's voltages and currents
+        units = {"gains": {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m"}, "motions": MOTION_UNITS,
+                 "nonlinear": NONLINEAR_UNITS | (CIRCUIT_UNITS if circuit else {}), "ride": RIDE_UNITS,
+                 "nonlinear_vehicle": NONLINEAR_VEHICLE_UNITS | (VEHICLE_CIRCUIT_UNITS if circuit else {}), "coefficients": "kg (heave, sway) and kg*m (pitch, yaw)", "cross_terms": "N*m/rad",
                  "lift": {"heave_per_gap": "m/m", "sway_per_gap": "m/m"}, "poles": "rad/s", "spectral_abscissa": RATE,
                  "decay_rate": RATE, "gaps": "m", "drift": {"steady_gap_error_1_per_offset": "m/m", "sc_ampere_turn_rate_per_offset": "A/(s*m)"},
                  "wander_at_speed": {"rms_sc_ampere_turns": "A", "rms_force_free_sc_ampere_turns": "A", "speed": "m/s",

@@ -27,8 +27,9 @@ from ._integrate import integrate, linear_segments
 
 OUT = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 NONLINEAR_UNITS = {"min_gap": "m", "min_gap_time": "s", "peak_coil_current": "A", "peak_gap_error": "m",
-                   "final_gap_error": "m", "end_time": "s", "nominal_gap": "m", "coil_limit": "A", "peak_voltage": "V",
-                   "peak_flux_density": "T", "peak_current": "A"}
+                   "final_gap_error": "m", "end_time": "s", "nominal_gap": "m", "coil_limit": "A"}
+#: A normal-conducting magnet's circuit, beside NONLINEAR_UNITS.
+CIRCUIT_UNITS = {"peak_voltage": "V", "peak_flux_density": "T", "peak_current": "A"}
 
 
 def controller_matrices(structure: LoopStructure, gains, loop) -> tuple[np.ndarray, ...]:

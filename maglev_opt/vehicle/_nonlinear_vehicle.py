@@ -54,8 +54,9 @@ NONLINEAR_VEHICLE_UNITS = {
     "min_gap": "m", "min_gap_time": "s", "peak_gap_error": "m", "final_gap_error": "m", "peak_coil_current": "A",
     "peak_sc_current": "A", "end_time": "s", "nominal_gap": "m", "coil_limit": "A", "worst_min_gap": "m",
     "worst_peak_gap_error": "m", "worst_peak_coil_current": "A", "wall_time_s": "s", "rhs_calls": "1",
-    "peak_voltage": "V", "peak_current": "A", "worst_peak_voltage": "V",
 }
+#: A normal-conducting car's circuits, beside NONLINEAR_VEHICLE_UNITS.
+VEHICLE_CIRCUIT_UNITS = {"peak_voltage": "V", "peak_current": "A", "worst_peak_voltage": "V"}
 
 
 class _AlgebraicLoopFailure(RunStopped):
@@ -331,7 +332,8 @@ class NonlinearVehicleResult:
                 "worst_peak_coil_current": float(self.peak_coil_current.max()),
                 "end_time": self.end_time,
                 "nominal_gap": float(self.nominal_gap[0]) if np.all(self.nominal_gap == self.nominal_gap[0]) else per(self.nominal_gap), "coil_limit": self.coil_limit,
-                "rhs_calls": self.rhs_calls, "wall_time_s": self.wall_time_s, "units": dict(NONLINEAR_VEHICLE_UNITS)} | (
+                "rhs_calls": self.rhs_calls, "wall_time_s": self.wall_time_s,
+                "units": NONLINEAR_VEHICLE_UNITS | (VEHICLE_CIRCUIT_UNITS if self.voltage is not None else {})} | (
                 {"peak_voltage": per(np.abs(self.voltage).max(axis=0)), "peak_current": per(self.current.max(axis=0)),
                  "worst_peak_voltage": float(np.abs(self.voltage).max())} if self.voltage is not None else {})
 
