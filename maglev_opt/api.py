@@ -45,7 +45,9 @@ __all__ = ["SCENARIOS", "Response", "certify_design", "closed_form", "compare", 
 SCENARIOS = ("gust", "descent", "step", "combined")
 #: SI unit of every signal of a :class:`Response`.
 SIGNAL_UNITS = {"Fd": "N", "g": "m", "gap": "m", "gap_error": "m", "coil_ampere_turns": "A", "sc_ampere_turns": "A",
-                "acceleration": "m/s^2", "sc_ramp_rate": "A/s"}
+                "acceleration": "m/s^2", "sc_ramp_rate": "A/s",
+                # a normal-conducting magnet's circuit (the loop's outputs, and the nonlinear module's coil current)
+                "voltage": "V", "flux_density": "T", "current_rate": "A/s", "current": "A"}
 
 
 # --------------------------------------------------------------------------- problems
@@ -715,8 +717,10 @@ def simulate(problem: Problem, design: Controller | str | os.PathLike, scenario:
     from .vehicle import simulate_nonlinear_module
 
     r = simulate_nonlinear_module(model.structure, list(gains), ch.plant, list(model.loop_parameters), inputs_of,
-                                  problem.limits.coil_ampere_turns)
+                                  problem.limits.coil_ampere_turns, coil=model.coil)
     signals = {"gap": r.gap, "gap_error": r.gap - r.nominal_gap, "coil_ampere_turns": r.coil}
+    if r.voltage is not None:  # a normal-conducting magnet's circuit
+        signals.update(voltage=r.voltage, current=r.current, flux_density=r.flux_density)
     return Response(t=r.t, signals=_with_inputs(inputs_of, r.t, signals), units=_units(signals), result=r, **common)
 
 

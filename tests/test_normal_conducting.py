@@ -284,7 +284,9 @@ def test_a_voltage_saturated_gust_matches_an_independent_integration_of_the_circ
     gap, current = _independent_module(problem, gains, gust, run.t)
     assert np.min(run.gap) == pytest.approx(np.min(gap), rel=1e-6)
     assert np.max(np.abs(run.gap - model.plant.gap)) == pytest.approx(np.max(np.abs(gap - model.plant.gap)), rel=1e-6)
-    assert np.max(run.current) == pytest.approx(np.max(current), rel=1e-6)
+    I0 = model.coil.bias_current  # the gust pushes toward the rail: the current falls from I0, its peak swing is below
+    assert np.max(np.abs(run.current - I0)) == pytest.approx(np.max(np.abs(current - I0)), rel=1e-6)
+    assert np.max(np.abs(run.current - I0)) > 0.1 * I0  # a swing worth comparing (15 % of I0), not the start
     assert np.max(np.abs(run.current - current)) <= 1e-6 * np.max(current)
 
 
@@ -304,6 +306,20 @@ def test_a_small_gust_on_the_circuit_is_the_linear_loop(tmp_path):
     for got, want in ((run.gap[1:] - model.plant.gap, rows["gap_error"]), (run.voltage[1:] - model.coil.bias_voltage, rows["voltage"]),
                       (run.coil[1:], rows["coil_ampere_turns"])):
         assert np.max(np.abs(got - want)) <= 1e-3 * np.max(np.abs(want))
+
+
+def test_the_python_api_simulates_the_circuit_with_its_units(tmp_path):
+    """mo.simulate: the linear loop's voltage, flux density and current rate, and the nonlinear module's chopper voltage
+    (at its 300 V on the 1.2 kN gust), each with its SI unit."""
+    import maglev_opt as mo
+
+    problem = urban(tmp_path)
+    linear = mo.simulate(problem, "analytic", "gust")
+    assert {"voltage", "flux_density", "current_rate"} <= set(linear.signals)
+    assert (linear.units["voltage"], linear.units["flux_density"], linear.units["current_rate"]) == ("V", "T", "A/s")
+    run = mo.simulate(problem, "analytic", "gust", nonlinear=True)
+    assert run.units["voltage"] == "V" and run.units["current"] == "A"
+    assert np.max(np.abs(run.signals["voltage"])) == pytest.approx(300.0, rel=1e-12)
 
 
 # ------------------------------------------------------------------------------------------------ bad input

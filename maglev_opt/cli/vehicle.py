@@ -115,6 +115,9 @@ def _nonlinear_text(r: dict, show) -> str:
     from ..jobs.vehicle import nonlinear_verdict
 
     verdict = "PASS" if r["passed"] else f"FAIL ({nonlinear_verdict(r)}, stopped at {r['end_time']:.4g} s)"
+    if "peak_voltage" in r:  # a normal-conducting magnet's circuit
+        return (f"min gap {show.length(r['min_gap'])}, peak current swing {show.ampere_turns(r['peak_coil_current'])}, "
+                f"peak voltage {r['peak_voltage']:.4g} V, {'saturated' if r['saturated'] else 'not saturated'}, {verdict}")
     return (f"min gap {show.length(r['min_gap'])}, peak coil {show.ampere_turns(r['peak_coil_current'])}, "
             f"{'saturated' if r['saturated'] else 'not saturated'}, {verdict}")
 
