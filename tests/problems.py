@@ -55,3 +55,17 @@ def module_study(problem, gains=None, **options):
     from maglev_opt.jobs.vehicle import vehicle_study
 
     return vehicle_study(problem, module_design(problem, gains), **options)
+
+
+def committed_run(name: str) -> tuple[dict, str]:
+    """(summary.json, report.html) of the committed results/<name> (`make results`), or the test is skipped without them."""
+    import json
+
+    import pytest
+
+    out = ROOT / "results" / name
+    path = out / "summary.json"
+    if not path.exists():
+        pytest.skip(f"no {path.relative_to(ROOT)}: run `make results` and commit results/")
+    return json.loads(path.read_text()), (out / "report.html").read_text()
+

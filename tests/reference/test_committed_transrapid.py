@@ -8,23 +8,17 @@ derived channels, the frame-body ride trade and the assumed values in the report
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from problems import ROOT
+from problems import ROOT, committed_run
 
-OUT = ROOT / "results" / "transrapid"
 PROBLEM = ROOT / "problems" / "transrapid.toml"
 
 
 @pytest.fixture(scope="module")
 def committed():
-    path = OUT / "summary.json"
-    if not path.exists():
-        pytest.skip(f"no {path.relative_to(ROOT)}: run `make results` and commit results/")
-    return json.loads(path.read_text()), (OUT / "report.html").read_text()
+    return committed_run("transrapid")
 
 
 def test_the_results_are_the_committed_problems(committed):

@@ -9,23 +9,17 @@ magnet's own limits at every magnet with the voltage and current limits shown an
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from problems import ROOT
+from problems import ROOT, committed_run
 
-OUT = ROOT / "results" / "urban"
 PROBLEM = ROOT / "problems" / "urban.toml"
 
 
 @pytest.fixture(scope="module")
 def committed():
-    path = OUT / "summary.json"
-    if not path.exists():
-        pytest.skip(f"no {path.relative_to(ROOT)}: run `make results` and commit results/")
-    return json.loads(path.read_text()), (OUT / "report.html").read_text()
+    return committed_run("urban")
 
 
 def test_the_results_are_the_committed_problems_and_every_stage_is_green(committed):
