@@ -340,6 +340,15 @@ def test_bad_magnet_data_is_one_line_naming_the_key(tmp_path, change, key):
     assert err.value.key == key and "\n" not in str(err.value)
 
 
+def test_the_magnet_count_is_the_cars_lifting_magnets(tmp_path):
+    """problems/urban.toml's 20 magnets: another count would give each magnet a coil for another share of the load."""
+    from problems import ROOT
+
+    with pytest.raises(ProblemError) as err:
+        load_problem(ROOT / "problems" / "urban.toml", ["magnet.count=19"])
+    assert err.value.key == "magnet.count" and "20 lifting" in str(err.value)
+
+
 def test_worksheet_mode_is_the_hybrid_magnet(tmp_path):
     text = URBAN_MODULE.replace('nominal_ampere_turns = "7.64 kA_turn"', 'stiffness = "3e6 N/m"\ncurrent_gain = "3.2 N/A"')
     with pytest.raises(ProblemError) as err:

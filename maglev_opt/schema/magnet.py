@@ -107,6 +107,17 @@ def _check_magnet(problem) -> None:
         section, leaf = name.split(".")
         if problem.gives(name) or (name != "limits.coil_ampere_turns" and getattr(getattr(problem, section), leaf) > 0):
             raise ProblemError(source, name, f"not a key of a normal-conducting magnet: {why}", f"remove {name}")
+    if problem.section("vehicle").magnets:  # the car's own magnets: count is how many of them lift (share the load)
+        from ._layout import LayoutError, vehicle_layout
+
+        try:
+            lifting = vehicle_layout(problem).n_lifting
+        except LayoutError:
+            lifting = None  # the layout's own check (schema/vehicle.py) names what is wrong with it
+        if lifting is not None and lifting != spec.count:
+            raise ProblemError(source, "magnet.count", f"{spec.count} magnets share the load, but [[vehicle.magnets]] has "
+                                                       f"{lifting} lifting ones (each magnet's coil and force are 1/count of the loop's)",
+                               f"set magnet.count = {lifting}")
     coil = normal_conducting_coil(spec, problem.plant)
     if coil.voltage_limit <= coil.resistance * coil.current_limit:
         raise ProblemError(source, "magnet.voltage_limit", f"{coil.voltage_limit:.6g} V cannot drive the rated current "
