@@ -74,8 +74,11 @@ def magnet_description(problem: Problem) -> dict:
     """A normal-conducting magnet as the report shows it: its kind, its coil at the operating point (SI)."""
     from ..schema.magnet import normal_conducting_coil
 
+    units = {"count": "1", "turns": "1", "resistance": "ohm", "inductance": "H", "nominal_gap": "m", "bias_current": "A",
+             "bias_flux_density": "T", "voltage_limit": "V", "current_limit": "A", "saturation_flux_density": "T",
+             "current_bandwidth": "rad/s", "bias_voltage": "V"}
     return {"kind": "normal_conducting", "count": problem.section("magnet").count,
-            **normal_conducting_coil(problem.section("magnet"), problem.plant).to_dict()}
+            **normal_conducting_coil(problem.section("magnet"), problem.plant).to_dict(), "units": units}
 
 
 def assumed_values(problem: Problem) -> list[dict]:

@@ -190,6 +190,7 @@ FIELDS: tuple[FieldUnit, ...] = (
     FieldUnit("assumption_study/factors/*", unit="1", why="the factors of a value that states no range"),
     FieldUnit("problem/scenarios/*/*", key="scenarios.{2}.{3}"),
     FieldUnit("problem/limits/*", key="limits.{2}"),
+    FieldUnit("problem/magnet/*", declared="problem/magnet/units/{2}"),
     FieldUnit("problem/uncertainty/*", key="uncertainty.{2}"),
     FieldUnit("analytic/plant/*", declared="units/analytic/plant/{2}"),
     FieldUnit("analytic/spec/*", declared="units/analytic/spec/{2}"),

@@ -385,7 +385,18 @@ class _Page:
         unc = f"{p}/uncertainty"
         models = [("mass factors", f"{n(f'{unc}/mass_min')} to {n(f'{unc}/mass_max')}"),
                   ("Kz tolerance", n(f"{unc}/stiffness")), ("KIc tolerance", n(f"{unc}/current_gain"))]
-        return ("<h3>Study</h3>" + _pairs(rows) + "<h3>Plant (one magnet loop)</h3>" + _pairs(plant)
+        magnet = ""
+        if self._coil() == "current swing":  # a normal-conducting magnet: its coil and chopper, one of count magnets
+            m = f"{p}/magnet"
+            scen[-1] = ("current limit", f"{n(f'{m}/current_limit', show='si')} a coil (the hybrid's control-coil limit does not apply)")
+            magnet = (f"<h3>Magnet: normal-conducting, one of {n(f'{m}/count')} on a voltage-limited chopper</h3>" + _pairs([
+                ("coil", f"{n(f'{m}/turns')} turns, {n(f'{m}/resistance')}, L0 = {n(f'{m}/inductance')} ({n.text(f'{m}/inductance_from')})"),
+                ("at rest", f"I0 = {n(f'{m}/bias_current', show='si')}, R I0 = {n(f'{m}/bias_voltage')}, B0 = {n(f'{m}/bias_flux_density')}"),
+                ("limits", f"V_max = {n(f'{m}/voltage_limit')}, I_max = {n(f'{m}/current_limit', show='si')}, "
+                           f"B_sat = {n(f'{m}/saturation_flux_density')}"),
+                ("current's bandwidth", f"{n(f'{m}/current_bandwidth', show='Hz')} ("
+                                        + ("the inner current loop's)" if n.get(f"{m}/current_loop") else "the coil's own R / L0)"))]))
+        return ("<h3>Study</h3>" + _pairs(rows) + "<h3>Plant (one magnet loop)</h3>" + _pairs(plant) + magnet
                 + "<h3>Specification and loop dynamics</h3>" + _pairs(spec) + "<h3>Scenarios and limits</h3>" + _pairs(scen)
                 + "<h3>Model set of the tuning (factors of the nominal plant)</h3>" + _pairs(models))
 
