@@ -25,6 +25,10 @@ command (the fringing-field spring acts on the magnet-to-rail misalignment: K_p 
 to machine precision (|dq''| below 1e-13 of its scale, at most 50 iterations, else the run stops with a failure);
 without feedthrough (coil lag or sensor filter present) q'' is explicit and no iteration runs.
 
+A normal-conducting magnet (``structure.normal_conducting``, with its ``coil``) has no control coil: each magnet's
+flux linkage is a state, its current lambda / L(z), its chopper's voltage and its command clipped at their limits
+(:class:`~maglev_opt.vehicle._car.Coils`); the force is its flux's, so q'' is explicit and no iteration runs.
+
 The equations are written once, in :mod:`._car` (the linear car of :func:`~maglev_opt.vehicle.coupled_vehicle` is the
 same wiring with the linearized magnets); the solver's Jacobian is CasADi's, of those equations (through the
 implicit-function theorem on the acceleration loop where it is algebraic).
