@@ -159,12 +159,12 @@ def _children(pid: int) -> set[int]:
     found = set()
     try:
         tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):
         return found
     for task in tasks:
         try:
             found |= {int(c) for c in (task / "children").read_text().split()}
-        except FileNotFoundError:
+        except (FileNotFoundError, ProcessLookupError):  # gone, or going (ESRCH) while read
             pass
     return found
 

@@ -186,7 +186,7 @@ def test_pool_workers_die_with_their_parent_after_kill_9_and_resume_completes(tm
     for task in Path(f"/proc/{parent.pid}/task").iterdir():
         try:  # a thread that ends while its entry is read has no children to give
             children |= {int(c) for c in (task / "children").read_text().split()}
-        except FileNotFoundError:
+        except (FileNotFoundError, ProcessLookupError):  # gone, or going (ESRCH) while read
             pass
     assert len(children) >= 2, children  # the two pool workers (and multiprocessing's helpers)
     parent.send_signal(signal.SIGKILL)
