@@ -322,6 +322,39 @@ def test_the_python_api_simulates_the_circuit_with_its_units(tmp_path):
     assert np.max(np.abs(run.signals["voltage"])) == pytest.approx(300.0, rel=1e-12)
 
 
+# ------------------------------------------------------------------------------------------------ the sweep
+def test_a_sweep_over_the_gap_moves_the_coil_with_it(tmp_path):
+    """Three gaps, 6 to 10 mm: each point's closed form (the fourth pole's placement on that gap's coil: L0 and B0 move
+    with z0) and its gust peak are those of the module posed at that gap in its own problem file (the analytic job);
+    and tune.closed_form at each point lands on that closed form (1e-8)."""
+    from maglev_opt.jobs.analytic import analytic_study
+    from maglev_opt.sweep import read_table, run_sweep
+
+    text = URBAN_MODULE + """
+[sweep]
+nominal_gap_from = "6 mm"
+nominal_gap_to = "10 mm"
+nominal_gap_points = 3
+tuning = "closed_form"
+certificate = false
+"""
+    problem = urban(tmp_path, text=text)
+    result = run_sweep(problem, tmp_path / "out", plots=False)
+    names, rows = read_table(result.database)
+    rows = [dict(zip(names, r)) for r in rows]
+    assert len(rows) == 3
+    inductances = set()
+    for row in sorted(rows, key=lambda r: r["nominal_gap"]):
+        own = urban(tmp_path, f'plant.nominal_gap="{row["nominal_gap"]!r} m"')
+        study = analytic_study(own)
+        inductances.add(round(loop_model(own).coil.inductance, 12))
+        for g in ("Ka", "Kv", "Ki", "Kf"):
+            assert row[f"cf_{g}"] == pytest.approx(getattr(study.design.gains, g), rel=1e-12), (row["nominal_gap"], g)
+            assert row[f"tuned_{g}"] == pytest.approx(row[f"cf_{g}"], rel=1e-8), (row["nominal_gap"], g)
+        assert row["tuned_status"] == "optimal", row["message"]
+    assert len(inductances) == 3  # the coil moved with the gap
+
+
 # ------------------------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize("change, key", [
     ('magnet.kind="hybrid"\nmagnet.turns=10', "magnet.turns"),

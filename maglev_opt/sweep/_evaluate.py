@@ -81,6 +81,18 @@ class PointEvaluator:
                 except Exception as exc:  # a tuner that cannot be built is recorded at every point, not fatal
                     self.tuner_status, self.tuner_message = "error", f"Tuner could not be built: {exc.__class__.__name__}: {exc}"
 
+    def _normal_conducting_point(self, point: GridPoint):
+        """(loop model, tuner) of the point's own problem: the sweep's keys set to the point's values (SI, written with
+        their SI units), validated as a file would be."""
+        values = {f"plant.{axis.key}": f"{value!r} {axis.unit}" for axis, value in zip(self.grid.axes, point.values)}
+        problem = self.problem.with_(values)
+        tuner = None
+        if self.tuner is not None:
+            from ..design.tuning import Tuner
+
+            tuner = Tuner(problem, closed_form=self.spec.tuning == "closed_form")
+        return loop_model(problem), tuner
+
     def evaluate_chunk(self, points: list[GridPoint], skip: set[int] = frozenset()) -> list[dict]:
         """Rows for ``points`` in order, warm-starting the tuner along them; rows in ``skip`` are solved but not returned.
 
@@ -109,10 +121,22 @@ class PointEvaluator:
             row.update(status="failed", cf_status="error", tuned_status="error", message=f"operating point: {exc}",
                        seconds=time.perf_counter() - t0)
             return row, warm_start
+        model, tuner = self.model, self.tuner
+        if model.coil is not None:
+            # A normal-conducting magnet's coil moves with the point (L0 = 2 K N^2 / z0, I0, B0 = mu0 N I0 / (2 z0)), and
+            # its limits with it (I_max - I0, V_max - R I0, B_sat - B0, the rate at the smallest gap): the point's own
+            # problem gives its loop, its limits and its tuner.
+            try:
+                model, tuner = self._normal_conducting_point(point)
+            except Exception as exc:  # a point whose problem is not valid (a limit below the operating point) is data
+                row.update(status="failed", cf_status="error", tuned_status="error", message=f"the point's magnet: {exc}",
+                           seconds=time.perf_counter() - t0)
+                return row, warm_start
+            plant = model.plant
         cf = None
         try:
-            design = closed_form_of(self.model, self.problem.spec.damping, self.problem.spec.bandwidth, plant)
-            cf = design_figures(self.model, self.scenarios, self.certify, design.gains.vector, plant)
+            design = closed_form_of(model, self.problem.spec.damping, self.problem.spec.bandwidth, plant)
+            cf = design_figures(model, self.scenarios, self.certify, design.gains.vector, plant)
             row["cf_status"] = "ok" if cf["spectral_abscissa"] < 0 else "unstable"
             row.update({f"cf_{k}": v for k, v in cf.items()})
         except DesignFailure as exc:
@@ -121,21 +145,21 @@ class PointEvaluator:
         except Exception as exc:  # a numerical failure at one point is data, not the end of the sweep
             row["cf_status"] = "error"
             messages.append(f"closed form: {exc.__class__.__name__}: {exc}")
-        if cf is not None and self.tuner is not None and not self.tuner.closed_form:
+        if cf is not None and tuner is not None and not tuner.closed_form:
             try:
                 # The closed form's broken limits, by the tuner's own independent check (the heatmaps show them).
-                broken = [c.name for c in self.tuner.posing.check(design.gains, plant).limits if not c.satisfied]
+                broken = [c.name for c in tuner.posing.check(design.gains, plant).limits if not c.satisfied]
                 row["cf_violated_limits"] = "; ".join(broken) or "none"
             except Exception as exc:  # data, not the end of the sweep
                 messages.append(f"closed-form check: {exc.__class__.__name__}: {exc}")
         tuned = None
-        if self.tuner is None:
+        if tuner is None:
             row["tuned_status"] = self.tuner_status
             if self.tuner_message:
                 messages.append(self.tuner_message)
         else:
             try:
-                result = self.tuner.solve(plant, warm_start=warm_start)
+                result = tuner.solve(plant, warm_start=warm_start)
                 row["tuned_status"] = result.status.value
                 row["tuned_objective"] = result.objective
                 row["tuned_solver"] = json.dumps(result.solver, default=str)
@@ -150,7 +174,7 @@ class PointEvaluator:
                 if result.ok and result.warm_start is not None:
                     warm_start = result.warm_start  # only a verified point seeds the next one
                 if result.gains is not None:
-                    tuned = design_figures(self.model, self.scenarios, self.certify, result.gains.vector, plant)
+                    tuned = design_figures(model, self.scenarios, self.certify, result.gains.vector, plant)
                     row.update({f"tuned_{k}": v for k, v in tuned.items()})
                 if not result.ok:
                     messages.extend(str(m) for m in result.messages[:2])

@@ -9,8 +9,10 @@ from ..analysis.responses import Scenario
 from ..analysis.robustness import margins
 from ..model.closed_loop import StateSpace
 
-#: Peak kinds a sweep records (analysis.limits.TIME_KINDS), with the column stem each gets.
+#: Peak kinds a sweep records (analysis.limits.TIME_KINDS), with the column stem each gets. A normal-conducting magnet
+#: has no control coil: its coil's current is the magnet's whole current, whose swing (current_swing) the column holds.
 PEAK_OUTPUTS = {"gap_error": "peak_gap_error", "coil_current": "peak_coil_current"}
+_NORMAL_CONDUCTING_KIND = {"coil_current": "current_swing"}
 #: The margins' columns (analysis.robustness.margins; its convention: inf where a margin does not exist).
 MARGIN_COLUMNS = ("Ms", "gain_margin_lower", "gain_margin_upper", "phase_margin", "delay_margin")
 
@@ -20,7 +22,11 @@ def scenario_peaks(model, gains, plant, scenarios: dict[str, Scenario]) -> dict[
     pure check reads it (:func:`maglev_opt.analysis.check.time_peaks`: the accurate delay model, every peak refined)."""
     P = np.array([[plant.mass], [plant.stiffness], [plant.current_gain]])
     found = time_peaks(model, gains, P, list(scenarios.values()))
-    return {f"{name}_{stem}": float(found.value[(name, kind)][0]) for name in scenarios for kind, stem in PEAK_OUTPUTS.items()}
+
+    def kind_of(kind):
+        return kind if kind in found.kinds else _NORMAL_CONDUCTING_KIND[kind]
+
+    return {f"{name}_{stem}": float(found.value[(name, kind_of(kind))][0]) for name in scenarios for kind, stem in PEAK_OUTPUTS.items()}
 
 
 def loop_figures(loop_gain: StateSpace, delay: float = 0.0) -> dict:
