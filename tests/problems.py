@@ -69,3 +69,29 @@ def committed_run(name: str) -> tuple[dict, str]:
         pytest.skip(f"no {path.relative_to(ROOT)}: run `make results` and commit results/")
     return json.loads(path.read_text()), (out / "report.html").read_text()
 
+
+def committed_car(summary: dict, problem_path):
+    """(the judged design's committed vehicle entry, the car the code builds from its committed gains, the loop model):
+    the committed gains per channel, rebuilt into the coupled car by jobs.vehicle.certified_car."""
+    from maglev_opt.jobs.vehicle import certified_car
+    from maglev_opt.model.loop_model import loop_model
+    from maglev_opt.vehicle import GAIN_NAMES, channel_set
+
+    design = summary["vehicle_choice"]["design"]
+    v = summary["vehicle"][design]
+    problem = load_problem(problem_path)
+    controller = channel_set(problem)
+    controller = controller.with_gains([[v["gains"][c.name][g] for g in GAIN_NAMES] for c in controller.channels], design)
+    model = loop_model(problem)
+    return v, certified_car(problem, model, controller).vehicle, model
+
+
+def assert_committed_poles(v: dict, car) -> None:
+    """The car's eigenvalues are the committed ones: its spectral abscissa to 1e-9, every pole to 1e-7."""
+    import numpy as np
+    import pytest
+
+    assert car.spectral_abscissa == pytest.approx(v["stability"]["spectral_abscissa"], rel=1e-9)
+    poles = np.array([complex(p["re"], p["im"]) for p in v["poles"]], dtype=complex)
+    assert np.allclose(np.sort_complex(np.linalg.eigvals(car.A)), np.sort_complex(poles), rtol=1e-7, atol=1e-9 * np.abs(poles).max())
+

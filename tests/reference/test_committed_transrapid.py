@@ -8,10 +8,9 @@ derived channels, the frame-body ride trade and the assumed values in the report
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from problems import ROOT, committed_run
+from problems import ROOT, assert_committed_poles, committed_car, committed_run
 
 PROBLEM = ROOT / "problems" / "transrapid.toml"
 
@@ -39,25 +38,10 @@ def test_the_channels_are_the_layouts_and_alike_frames_are_tuned_once(committed)
 
 def test_the_cars_eigenvalues_are_those_of_the_committed_gains(committed):
     """The judged design's gains, per channel, rebuilt into the coupled car by the code: the committed spectral abscissa."""
-    from maglev_opt.jobs import vehicle as job
-    from maglev_opt.model.loop_model import loop_model
-    from maglev_opt.problem import load_problem
-    from maglev_opt.vehicle import GAIN_NAMES, channel_set, vehicle_body
-
     summary, _ = committed
-    design = summary["vehicle_choice"]["design"]
-    v = summary["vehicle"][design]
-    problem = load_problem(PROBLEM)
-    controller = channel_set(problem)
-    gains = [[v["gains"][c.name][g] for g in GAIN_NAMES] for c in controller.channels]
-    controller = controller.with_gains(gains, design)
-    model = loop_model(problem)
-    body = vehicle_body(problem, model.plant)
-    car = job._coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
+    v, car, _ = committed_car(summary, PROBLEM)
     assert v["form"] == "coupled body and 4 levitation frames" and v["states"] == car.A.shape[0]
-    assert car.spectral_abscissa == pytest.approx(v["stability"]["spectral_abscissa"], rel=1e-9)
-    poles = np.array([complex(p["re"], p["im"]) for p in v["poles"]], dtype=complex)
-    assert np.allclose(np.sort_complex(np.linalg.eigvals(car.A)), np.sort_complex(poles), rtol=1e-7, atol=1e-9 * np.abs(poles).max())
+    assert_committed_poles(v, car)
 
 
 def test_the_report_shows_the_frame_body_trade_and_every_assumed_value(committed):

@@ -9,10 +9,9 @@ magnet's own limits at every magnet with the voltage and current limits shown an
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from problems import ROOT, committed_run
+from problems import ROOT, assert_committed_poles, committed_car, committed_run
 
 PROBLEM = ROOT / "problems" / "urban.toml"
 
@@ -35,25 +34,11 @@ def test_the_results_are_the_committed_problems_and_every_stage_is_green(committ
 
 def test_the_cars_eigenvalues_are_those_of_the_committed_gains(committed):
     """The judged (tuned, modal) design's gains rebuilt into the 140-state normal-conducting car: its poles."""
-    from maglev_opt.jobs import vehicle as job
-    from maglev_opt.model.loop_model import loop_model
-    from maglev_opt.problem import load_problem
-    from maglev_opt.vehicle import GAIN_NAMES, channel_set, vehicle_body
-
     summary, _ = committed
-    design = summary["vehicle_choice"]["design"]
-    assert design == "tuned"
-    v = summary["vehicle"][design]
-    problem = load_problem(PROBLEM)
-    controller = channel_set(problem)
-    controller = controller.with_gains([[v["gains"][c.name][g] for g in GAIN_NAMES] for c in controller.channels], design)
-    model = loop_model(problem)
-    body = vehicle_body(problem, model.plant)
-    car = job._coupled_car(model, controller.loop_gains, body, controller.measurement, controller.loop_names)
+    assert summary["vehicle_choice"]["design"] == "tuned"
+    v, car, model = committed_car(summary, PROBLEM)
     assert v["states"] == car.A.shape[0] == 2 * 30 + 15 * (model.structure.controller.n_states - 2) + 20
-    assert car.spectral_abscissa == pytest.approx(v["stability"]["spectral_abscissa"], rel=1e-9)
-    poles = np.array([complex(p["re"], p["im"]) for p in v["poles"]], dtype=complex)
-    assert np.allclose(np.sort_complex(np.linalg.eigvals(car.A)), np.sort_complex(poles), rtol=1e-7, atol=1e-9 * np.abs(poles).max())
+    assert_committed_poles(v, car)
 
 
 def test_the_magnets_own_limits_are_read_at_every_magnet_and_the_report_names_the_binding_one(committed):
