@@ -123,7 +123,8 @@ def normal_conducting_closed_form(mass: float, stiffness: float, current_gain: f
 
     The first two and the last give p4 = (q1 u - 2 (q2 - wc)) / (2 + q0 u^3 - q2 u); the third is then a quintic in u,
     whose roots are found by numpy. The root taken has every gain positive; of several, the one nearest the hybrid's
-    1 / wz (to which the design tends as wc grows: the fourth pole runs off to -wc).
+    1 / wz (to which the design tends as wc grows: the fourth pole runs off to -wc), or the smallest u where the hybrid
+    has no closed form of its own.
 
     Raises
     ------
@@ -140,7 +141,10 @@ def normal_conducting_closed_form(mass: float, stiffness: float, current_gain: f
     # (q2 - wc + p4) / u^2 + 2 q0 p4 u - q0 - q1 p4 - wc wOL^2 = 0, times u^2 d(u):
     quintic = P.polyadd(P.polyadd(P.polymul([0, 0, -(w * wol**2 + q0)], d), P.polymul([q2 - w], d)),
                         P.polyadd(n, P.polysub(P.polymul([0, 0, 0, 2 * q0], n), P.polymul([0, 0, q1], n))))
-    hybrid = closed_form_design(mass, stiffness, current_gain, damping, bandwidth) if q2 > 0 else None
+    try:  # only to choose among several roots: the one nearest the hybrid's design, where the hybrid has one
+        hybrid_wz = closed_form_design(mass, stiffness, current_gain, damping, bandwidth).omega_z
+    except DesignFailure:
+        hybrid_wz = None
     candidates = []
     for u in P.polyroots(quintic):
         if abs(u.imag) > 1e-9 * abs(u) or u.real <= 0:
@@ -152,7 +156,7 @@ def normal_conducting_closed_form(mass: float, stiffness: float, current_gain: f
             continue
         ki = q0 * p4 / k
         kf = k * mass / (w * current_gain)
-        candidates.append((abs(math.log(u * hybrid.omega_z)) if hybrid else 0.0, u, ki, kf, p4))
+        candidates.append((abs(math.log(u * hybrid_wz)) if hybrid_wz else 0.0, u, ki, kf, p4))
     if not candidates:
         raise DesignFailure(f"no closed-form design: no pole placement with positive gains and a stable fourth pole for the "
                             f"current's bandwidth {w:.6g} rad/s (too slow for the {bandwidth:.6g} rad/s loop: raise "
