@@ -202,9 +202,7 @@ def _normal_conducting_module(structure: LoopStructure, gains, plant: OperatingP
                               max_step: float, samples: int, max_calls: int, method: str) -> NonlinearResult:
     """The module on a normal-conducting magnet's circuit (the module docstring): states the controller's (x, v, x3,
     sensor, delay) and the flux linkage lambda [V s]."""
-    from dataclasses import replace
-
-    outer = replace(structure, magnet="hybrid")  # the same outer law, its coil ideal: Ic = Kf e_c + Kf x3
+    outer = structure.controller  # the same outer law, its coil ideal: Ic = Kf e_c + Kf x3
     Ac, Bc, Cc, Dc = controller_matrices(outer, gains, list(loop)[:3])
     command_row = Cc[OUT["coil_ampere_turns"]] + Cc[OUT["sc_ampere_turns"]]
     command_d = Dc[OUT["coil_ampere_turns"]] + Dc[OUT["sc_ampere_turns"]]
