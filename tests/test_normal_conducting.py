@@ -202,7 +202,7 @@ def test_the_limits_are_the_magnets_own_and_their_bounds_the_headroom(tmp_path):
     assert bound["flux_density"] == pytest.approx(1.5 - MU0 * N * I0 / (2 * 0.008), rel=1e-12)
     smallest = 0.008 - 3e-3  # the largest gap limit (the step's)
     assert bound["current_rate"] == pytest.approx(N * (300.0 - 1.5 * 60.0) / (coil.inductance * 0.008 / smallest), rel=1e-12)
-    assert coil.inductance == pytest.approx(2 * coil.bias_current * 0 + 2 * (problem.plant.magnet_at_rest()[3]) * N**2 / 0.008, rel=1e-15)
+    assert coil.inductance == pytest.approx(2 * problem.plant.magnet_at_rest()[3] * N**2 / 0.008, rel=1e-15)  # 2 K N^2 / z0
 
 
 def test_the_peaks_of_every_limited_output_are_the_matrix_exponential_peaks(tmp_path):
