@@ -95,3 +95,22 @@ def assert_committed_poles(v: dict, car) -> None:
     poles = np.array([complex(p["re"], p["im"]) for p in v["poles"]], dtype=complex)
     assert np.allclose(np.sort_complex(np.linalg.eigvals(car.A)), np.sort_complex(poles), rtol=1e-7, atol=1e-9 * np.abs(poles).max())
 
+
+
+def assert_committed_sampled_limits(out: Path, summary: dict) -> None:
+    """Every channel's exported gains (``summary["export"]``) on its own sampled loop at every model of its set, recomputed
+    from the committed problem file in ``out``: the committed limit rows, their verdicts and values (rel 1e-9)."""
+    import math
+
+    from maglev_opt.design.digital_controller import digital_loop
+    from maglev_opt.vehicle import channel_set
+
+    problem = load_problem(out / "problem.toml")
+    ex = summary["export"]
+    for ch, gains in zip(channel_set(problem).channels, ex["gains"]):
+        rows = digital_loop(problem, gains, ex["sample_rate_hz"], channel=ch).limits
+        stored = ex["channels"][ch.name]["limits"]
+        assert [r["name"] for r in rows] == [r["name"] for r in stored]
+        for fresh, ref in zip(rows, stored):
+            assert fresh["satisfied"] == ref["satisfied"]
+            assert math.isclose(fresh["value"], ref["value"], rel_tol=1e-9, abs_tol=1e-15), (ch.name, fresh["name"])

@@ -29,16 +29,20 @@ class SampledResponse:
     t: np.ndarray
     y: np.ndarray  # (N+1, 4) outputs as SAMPLED_OUTPUT_NAMES
     measurements: np.ndarray  # (N+1, 3)
-    commands: np.ndarray  # (N+1, 2) coil and sc commands computed at t_k
+    commands: np.ndarray  # (N+1, held) the held commands computed at t_k: coil and sc, or the voltage
     x3: np.ndarray  # (N+1,) integrator state before the step at t_k
     analog: np.ndarray  # (N+1, n) analog state at t_k
     inputs: np.ndarray  # (N+1, 2) scenario inputs at t_k
     slopes: np.ndarray  # (N, 2)
     # Nonlinear runs only: the time the air gap closed (the magnet touched the rail), where the run stops; None if never.
     contact_time: float | None = None
+    names: tuple[str, ...] = SAMPLED_OUTPUT_NAMES  # the loop's outputs (a normal-conducting magnet's have its voltage)
+    # the second of the law's commands at t_k (the hybrid's superconducting command, a chopper's current command), and
+    # the commands are the held ones (the coil and superconducting commands, or the voltage)
+    second: np.ndarray | None = None
 
     def output(self, name: str) -> np.ndarray:
-        return self.y[:, SAMPLED_OUTPUT_NAMES.index(name)]
+        return self.y[:, self.names.index(name)]
 
     def peak(self, name: str) -> tuple[float, float]:
         """(time, |value|) of the largest sample."""
@@ -81,6 +85,9 @@ def simulate_sampled(loop: SampledLoop, law: ControlLaw, scenario: Scenario, *, 
     t, w, slopes = scenario_samples(scenario, loop.period, horizon)
     if nonlinear and (loop.plant.magnet_constant is None or not loop.model.structure.stiffness_on_gap):
         raise ValueError("the nonlinear magnet needs the operating point (plant.nominal_gap) and physics mode")
+    if nonlinear and loop.model.structure.normal_conducting:
+        raise ValueError("the sampled loop's nonlinear magnet is the hybrid's K (I0 + Ic)^2 / z^2: a normal-conducting magnet's "
+                         "circuit is integrated by the vehicle stage's nonlinear module")
     advance = _nonlinear_advance(loop, w, slopes) if nonlinear else None
     N = len(t) - 1
     n, lag = loop.n_analog, loop.hold_lag
@@ -89,6 +96,8 @@ def simulate_sampled(loop: SampledLoop, law: ControlLaw, scenario: Scenario, *, 
     buffer = [np.zeros(loop.n_commands) for _ in range(lag + 1)]  # buffer[i] = c_{k-1-i}
     ys, ms, cs, x3s, xs = (np.empty((N + 1, loop.n_outputs)), np.empty((N + 1, loop.n_measurements)),
                            np.empty((N + 1, loop.n_commands)), np.empty((N + 1, *loop.controller_states)), np.empty((N + 1, n)))
+    seconds = np.empty((N + 1, loop.n_commands // loop.n_held))
+    nh, names = loop.n_held, loop.output_names
     for k in range(N + 1):
         held = buffer[-1]
         meas, y = loop.measure(x, held, w[k]), loop.outputs(x, held, w[k])
@@ -98,9 +107,10 @@ def simulate_sampled(loop: SampledLoop, law: ControlLaw, scenario: Scenario, *, 
             if not loop.model.structure.sensor_filter:
                 meas[2] += extra  # an ideal accelerometer reads the nonlinear acceleration
         ys[k], ms[k], x3s[k], xs[k] = y, meas, x3, x
-        x3_next, coil, sc = step(x3, meas)
-        c = np.column_stack([coil, sc]).ravel().astype(float)  # (coil, sc) of each channel in turn
-        cs[k] = c
+        x3_next, first, second = step(x3, meas)
+        # the held commands of each channel in turn: (coil, sc), or a chopper's voltage (its current command is not held)
+        c = np.column_stack([first, second])[:, :nh].ravel().astype(float)
+        cs[k], seconds[k] = c, np.ravel(second)
         if k < N:
             late = c if lag == 0 else buffer[lag - 1]
             try:
@@ -109,10 +119,10 @@ def simulate_sampled(loop: SampledLoop, law: ControlLaw, scenario: Scenario, *, 
                 # The magnet touched the rail: a failure as data. The run ends there (the force law is singular at z = 0).
                 end = k + 1
                 return SampledResponse(t[:end], ys[:end], ms[:end], cs[:end], x3s[:end], xs[:end], w[:end], slopes[:k],
-                                       contact_time=float(t[k] + contact.after))
+                                       contact_time=float(t[k] + contact.after), names=names, second=seconds[:end])
             buffer = [c] + buffer[:-1]
             x3 = np.asarray(x3_next, dtype=float)
-    return SampledResponse(t, ys, ms, cs, x3s, xs, w, slopes)
+    return SampledResponse(t, ys, ms, cs, x3s, xs, w, slopes, names=names, second=seconds)
 
 
 class GapContact(Exception):
@@ -184,9 +194,10 @@ def inter_sample(loop: SampledLoop, response: SampledResponse, substeps: int = 1
     fine step and the mismatch shows it.
     """
     h = loop.period / substeps
-    n = loop.n_analog
-    aug = np.zeros((n + 6, n + 6))
-    aug[:n, :n], aug[:n, n:n + 4], aug[n + 2:n + 4, n + 4:] = loop.A, loop.B, np.eye(2)
+    n, nh = loop.n_analog, loop.n_held
+    nu = nh + 2  # the held commands, then the scenario inputs (Fd, g), whose slopes ride in the last two states
+    aug = np.zeros((n + nu + 2, n + nu + 2))
+    aug[:n, :n], aug[:n, n:n + nu], aug[n + nh:n + nu, n + nu:] = loop.A, loop.B, np.eye(2)
     E = expm_balanced(aug * h)
     split_at = int(round(loop.split / h))
     lag = loop.hold_lag
@@ -194,8 +205,8 @@ def inter_sample(loop: SampledLoop, response: SampledResponse, substeps: int = 1
     mismatch, gap_fine, coil_fine = 0.0, 0.0, 0.0
     scale = np.maximum(np.max(np.abs(response.analog), axis=0), 1e-300)
     for k in range(len(response.t) - 1):
-        early = commands[k - 1 - lag] if k - 1 - lag >= 0 else np.zeros(2)
-        late = commands[k - lag] if k - lag >= 0 else np.zeros(2)
+        early = commands[k - 1 - lag] if k - 1 - lag >= 0 else np.zeros(nh)
+        late = commands[k - lag] if k - lag >= 0 else np.zeros(nh)
         x = response.analog[k]
         for j in range(substeps):
             held = early if j < split_at else late

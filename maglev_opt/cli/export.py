@@ -90,6 +90,30 @@ def design_table(designs: dict) -> str:
     return table(rows, "Designs side by side: " + " | ".join(labels) + " (worst model of the set, SI, no tolerance)")
 
 
+def _command_text(show, chopper) -> tuple:
+    """(the name of the law's first command, its formatter): the hybrid's coil command, a chopper's held command."""
+    if chopper is None:
+        return "coil command", show.ampere_turns
+    if chopper["current_loop"]:
+        return "current command", show.ampere_turns
+    return "chopper voltage", lambda v: f"{v:.6g} V"
+
+
+def _second_key(chopper) -> str:
+    """The anti-windup demonstration's second series of a chopper's law (jobs.anti_windup.command_keys)."""
+    return "peak_integral_command" if chopper["current_loop"] else "peak_current_command"
+
+
+def _chopper_car_text(show, command, e: dict) -> str:
+    """One car run of a normal-conducting magnet's law, worst magnet of each signal (the unsaturated law's: the limits')."""
+    return (f"{command[0]} {command[1](max(e['peak_chopper_command']))}"
+            + (f", saturated in {e['samples_at_or_beyond_limit']} samples" if e["saturated"] else ", no saturation")
+            + f"; gap error {show.length(max(e['peak_gap_error']))}; unsaturated: current swing "
+              f"{show.ampere_turns(max(e['peak_current_swing_unsaturated']))}, voltage swing {max(e['peak_voltage_unsaturated']):.4g} V, "
+              f"flux density {max(e['peak_flux_density_unsaturated']):.4g} T, current rate "
+              f"{show.ampere_turns(max(e['peak_current_rate_unsaturated']))}/s")
+
+
 def render(problem, result) -> str:
     show = Display(problem.display)
     parts = [f"maglev-opt export: {problem.name}, {result.design} design at {result.sample_rate_hz:g} Hz: {result.status}; "
@@ -104,15 +128,23 @@ def render(problem, result) -> str:
                           if result.channels else "")))
     if result.designs:
         parts.append(design_table(result.designs))
+    chopper = result.law.get("chopper")  # a normal-conducting magnet's
+    command = _command_text(show, chopper)
     if result.scenarios:
-        parts.append(table([(n, f"peak gap {show.length(p['peak_gap_error'])}; coil command {show.ampere_turns(p['peak_coil_command'])}"
-                                + (f" (unsaturated {show.ampere_turns(p['peak_coil_command_linear'])})" if "peak_coil_command_linear" in p else ""))
+        parts.append(table([(n, f"peak gap {show.length(p['peak_gap_error'])}; {command[0]} {command[1](p['peak_coil_command'])}"
+                                + (f" (unsaturated {command[1](p['peak_coil_command_linear'])})" if "peak_coil_command_linear" in p else "")
+                                + (f"; current swing {show.ampere_turns(p['peak_coil_current'])}, voltage swing {p['peak_voltage']:.4g} V, "
+                                   f"flux density {p['peak_flux_density']:.4g} T, current rate {show.ampere_turns(p['peak_current_rate'])}/s"
+                                   if chopper is not None else ""))
                             for n, p in result.scenarios.items()],
                            "Scenarios on the digital loop, saturation and anti-windup included"))
     if result.car:
         rows = []
         for name, models in result.car["scenarios"].items():
             for model, e in models.items():
+                if chopper is not None:
+                    rows.append((f"{name}, {model}", _chopper_car_text(show, command, e)))
+                    continue
                 worst = max(range(len(e["peak_coil_current"])), key=lambda i: e["peak_coil_current"][i])
                 rows.append((f"{name}, {model}", f"coil {show.ampere_turns(e['peak_coil_current'][worst])} at module {worst + 1} "
                                                  f"(command {show.ampere_turns(max(e['peak_coil_command']))}"
@@ -124,8 +156,10 @@ def render(problem, result) -> str:
                                  f"delay {result.car['delay_model'].split(':')[0]})"))
     if result.anti_windup:
         a = result.anti_windup
-        parts.append(table([(n, f"peak gap {show.length(v['peak_gap_error'])}, overshoot {show.length(v['overshoot'])}, peak SC {show.ampere_turns(v['peak_sc_current'])}, "
-                                f"coil command at or beyond the limit in {v['samples_at_or_beyond_limit']} samples") for n, v in a["runs"].items()],
+        second = "peak SC" if chopper is None else _second_key(chopper).replace("_", " ")
+        parts.append(table([(n, f"peak gap {show.length(v['peak_gap_error'])}, overshoot {show.length(v['overshoot'])}, "
+                                f"{second} {show.ampere_turns(v['peak_sc_current' if chopper is None else _second_key(chopper)])}, "
+                                f"{command[0]} at or beyond the limit in {v['samples_at_or_beyond_limit']} samples") for n, v in a["runs"].items()],
                            f"Anti-windup on {a.get('scenario', {}).get('name', 'the step')} (back-calculation), {a['plant']}"))
     h, t = result.host, result.target
     rows = [("host", f"{h.get('status')}: double max relative error {h.get('max_relative_error', math.nan):.3g} (tolerance {h.get('tolerance', math.nan):g}); "

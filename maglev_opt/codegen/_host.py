@@ -29,8 +29,13 @@ SUMMED_FLOAT_BOUND = 1e-4
 
 
 def float_bound(law: ControlLaw | VehicleLaw) -> float:
-    """:data:`FLOAT_BOUND`, or :data:`SUMMED_FLOAT_BOUND` when a loop of ``law`` measures a sum of module sensors."""
-    return FLOAT_BOUND if int(np.max(np.count_nonzero(law.rows, axis=1))) == 1 else SUMMED_FLOAT_BOUND
+    """:data:`FLOAT_BOUND`, or :data:`SUMMED_FLOAT_BOUND` when a loop of ``law`` measures a sum of module sensors or the
+    law drives a chopper: a normal-conducting magnet's voltage and current rate are wc (Ic - dI), the difference of two
+    nearly equal currents, whose peak on a slow scenario is small beside the command's float32 rounding (measured 1.07e-5
+    on a 1.25 t urban module's 6 s descent, every other signal within 2.3e-6; the float build equals Python's float32
+    law exactly there too)."""
+    summed = int(np.max(np.count_nonzero(law.rows, axis=1))) > 1
+    return SUMMED_FLOAT_BOUND if summed or law.chopper is not None else FLOAT_BOUND
 
 
 def compile_host(source_dir: Path, precision: str, build: Path) -> Path:

@@ -22,9 +22,9 @@ import numpy as np
 from ..analysis.robustness import exact_delay_margins
 from ..analysis.sampled import SampledResponse, simulate_sampled
 from ..model.loop_model import loop_model
-from ..model.sampled import SAMPLED_OUTPUT_NAMES, ChannelLoops, ControlLaw, SampledLoop, VehicleLaw, sampled_loop
+from ..model.sampled import ChannelLoops, ControlLaw, SampledLoop, VehicleLaw, sampled_loop
 from ..problem import Problem
-from .digital import digital_law, loop_margins
+from .digital import digital_law, loop_margins, problem_chopper
 from .sampled_check import discrete_check
 
 
@@ -65,9 +65,9 @@ class ModuleRun(NamedTuple):
 
     response: SampledResponse
     gap_error: np.ndarray  # each module's gap error
-    coil_command: np.ndarray  # each module's coil command, after saturation
+    coil_command: np.ndarray  # each module's coil command, after saturation (a normal-conducting magnet's voltage)
     # each module's superconducting ampere-turns: the analog side's on the module loop, the law's module commands on
-    # the channel loops (whose analog side is per channel)
+    # the channel loops (whose analog side is per channel); a normal-conducting magnet's current command
     sc: np.ndarray
 
 
@@ -106,14 +106,16 @@ class DigitalController:
         """Whether :meth:`run` can put the nonlinear magnet K (I0 + Ic)^2 / z^2 in the loop: on the module loop, with the
         problem's operating point (the channel loops are the rigid body's, linear)."""
         plant = self.plant
-        return self.local and plant.plant.magnet_constant is not None and plant.model.structure.stiffness_on_gap
+        return (self.local and plant.plant.magnet_constant is not None and plant.model.structure.stiffness_on_gap
+                and not plant.model.structure.normal_conducting)
 
     def run(self, law: ControlLaw | VehicleLaw, scenario, *, nonlinear: bool = False) -> ModuleRun:
         """``law`` (a variant of :attr:`c_law`: unsaturated, without anti-windup) in one scenario on :attr:`plant`."""
         plant = self.plant
         if self.local:
             r = simulate_sampled(plant, law, scenario, nonlinear=nonlinear)
-            return ModuleRun(r, r.output("gap_error")[:, None], r.commands[:, :1], r.output("sc_ampere_turns")[:, None])
+            sc = r.second if law.chopper is not None else r.output("sc_ampere_turns")[:, None]
+            return ModuleRun(r, r.output("gap_error")[:, None], r.commands[:, :1], sc)
         if nonlinear:
             raise ValueError("the channel loops are the rigid body's linear loops: no nonlinear magnet")
         coil, sc = [], []
@@ -125,7 +127,7 @@ class DigitalController:
             return out
 
         r = simulate_sampled(plant, law, scenario, step=plant.module_step(step))
-        return ModuleRun(r, r.y[:, 0::len(SAMPLED_OUTPUT_NAMES)] @ plant.rows, np.array(coil), np.array(sc))
+        return ModuleRun(r, r.y[:, 0::len(plant.output_names)] @ plant.rows, np.array(coil), np.array(sc))
 
 
 def digital_controller(problem: Problem, controller, sample_rate_hz: float | None = None, gains=None) -> DigitalController:
@@ -137,7 +139,9 @@ def digital_controller(problem: Problem, controller, sample_rate_hz: float | Non
     rows = controller.gains if gains is None else gains
     loops = tuple(digital_loop(problem, g, fs, channel=ch) for ch, g in zip(controller.channels, rows, strict=True))
     per_row = tuple(d.law for ch, d in zip(controller.channels, loops) for _ in range(ch.rows.shape[0]))
-    law = VehicleLaw(per_row, controller.measurement, problem.limits.coil_ampere_turns, ctrl.anti_windup == "back_calculation")
+    chopper = problem_chopper(problem)
+    law = VehicleLaw(per_row, controller.measurement, problem.limits.coil_ampere_turns if chopper is None else math.inf,
+                     ctrl.anti_windup == "back_calculation", chopper)
     return DigitalController(tuple(controller.channels), loops, law)
 
 

@@ -4,7 +4,9 @@ The law is fixed (a controller does not know the plant it meets); the plant vari
 (nominal and box corners; a modal channel's box as its mode sees it, as its tuner poses it). The limits are the
 continuous tuner's, read on the sampled-data loop: stability (the spectral radius, strictly below 1), Ms and the
 margins of L(z), the coil current of the unsaturated loop, the superconducting ramp rate (the held command's
-increment over a period) and the gap bounds, every scenario's worst sign pattern, decided with no tolerance.
+increment over a period) and the gap bounds, every scenario's worst sign pattern, decided with no tolerance. A
+normal-conducting magnet's limits are its own (:func:`~maglev_opt.analysis.limits.magnet_limits`: the current's
+swing, the chopper's voltage, the flux density, the current's rate), on the unsaturated loop as the coil's are.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import dataclasses
 import numpy as np
 
 from ..analysis.check import Posing
+from ..analysis.limits import magnet_limits
 from ..analysis.responses import worksheet_scenarios
 from ..analysis.sampled import LinearOutputs, linear_sampled_outputs
 from ..model.loop_model import loop_model
@@ -46,7 +49,12 @@ def limit_values(problem: Problem, rob: dict, peaks: dict) -> list[tuple]:
         add(LimitKey("delay_margin"), rob["delay_margin"], c.delay_margin, "lower", "s")
         add(LimitKey("gain_margin_upper"), rob["gain_margin_upper"], c.gain_margin_upper, "lower", "1")
         add(LimitKey("gain_margin_lower"), rob["gain_margin_lower"], c.gain_margin_lower, "upper", "1")
-    if c.coil_limit_scenarios == "all":
+    if problem.section("magnet").normal_conducting:
+        # the magnet's own limits (analysis.limits.magnet_limits), on the unsaturated loop: within them nothing saturates
+        for kind, bound, unit in magnet_limits(problem):
+            for name, p in peaks.items():
+                add(LimitKey(kind, name), p[f"peak_{kind}"], bound, "upper", unit)
+    if c.coil_limit_scenarios == "all" and not problem.section("magnet").normal_conducting:
         for name, p in peaks.items():
             # the coil current of the unsaturated loop, the quantity the continuous tuner limits: within it, nothing saturates
             add(LimitKey("coil_current", name), p["peak_coil_current_linear"], problem.limits.coil_ampere_turns, "upper", "A")
@@ -101,12 +109,24 @@ def _model_figures(problem: Problem, gains, sample_rate_hz: float, crossover: fl
             horizon = None if scenario_horizon is None else min(scenario_horizon, sc.horizon)
             # A scenario's peak is the worst over its sign patterns (the combined scenario's worst signs).
             ys = [outputs.of(s, horizon) for s in (sc, *sc.variants)]
-            peaks[name] = {"peak_gap_error": max(float(np.max(np.abs(y[:, 0]))) for y in ys),
-                           "peak_coil_current_linear": max(float(np.max(np.abs(y[:, 1]))) for y in ys),
-                           # the held superconducting command's increment over one period
-                           "peak_sc_ramp_rate": max(float(np.max(np.abs(np.diff(y[:, 2])))) for y in ys) / loop.period}
+            peaks[name] = _peaks(loop, ys)
         out.append((rho, rob, peaks))
     return out
+
+
+def _peaks(loop, ys: list[np.ndarray]) -> dict:
+    """One scenario's peaks at the samples, the worst of its sign patterns' outputs ``ys``: the gap error and the coil's
+    ampere-turns, and the superconducting ramp rate (the held command's increment over one period); a normal-conducting
+    magnet's the current's swing, the chopper's voltage, the flux density and the current's rate."""
+    def peak(column):
+        return max(float(np.max(np.abs(y[:, column]))) for y in ys)
+
+    names = loop.output_names
+    if "voltage" in names:
+        return {"peak_gap_error": peak(0), "peak_coil_current_linear": peak(1), "peak_current_swing": peak(1),
+                **{f"peak_{k}": peak(names.index(k)) for k in ("voltage", "flux_density", "current_rate")}}
+    return {"peak_gap_error": peak(0), "peak_coil_current_linear": peak(1),
+            "peak_sc_ramp_rate": max(float(np.max(np.abs(np.diff(y[:, 2])))) for y in ys) / loop.period}
 
 
 def _worst_rows(problem: Problem, figures: list[tuple]) -> list[dict]:

@@ -33,7 +33,7 @@ from ..design.digital_controller import DigitalController, digital_controller
 from ..design.sampled_check import SWEEP_RATES_HZ, continuous_check, sample_rate_sweep
 from ..design.sampled_tuning import sampled_tuning_design, tune_for_sampling
 from ..model.loop_model import loop_model
-from ..model.sampled import SAMPLED_OUTPUT_NAMES
+from ..model.sampled import held_command_names
 from ..parallel import fork_map
 from ..problem import Problem
 from ..results import channel_row, finite
@@ -53,22 +53,29 @@ EXPORT_UNITS = {
     "gains": {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m"}, "sample_rate_hz": "Hz", "period": "s",
     "continuous": ROBUSTNESS_UNITS, "discrete": ROBUSTNESS_UNITS, "discretizations": ROBUSTNESS_UNITS,
     "eigenvalues": "1 (z-plane)", "spectral_radius": "1",
-    "scenarios": {"peak_gap_error": "m", "peak_coil_command": "A", "peak_coil_current": "A", "peak_sc_current": "A",
-                  "peak_coil_command_linear": "A", "peak_coil_current_linear": "A"},
+    "scenarios": {"peak_gap_error": "m", "peak_coil_command": "A (a voltage-driven chopper's: V)", "peak_coil_current": "A",
+                  "peak_sc_current": "A", "peak_coil_command_linear": "A (a voltage-driven chopper's: V)", "peak_coil_current_linear": "A",
+                  "peak_current_command": "A", "peak_voltage": "V", "peak_voltage_linear": "V", "peak_flux_density": "T",
+                  "peak_flux_density_linear": "T", "peak_current_rate": "A/s", "peak_current_rate_linear": "A/s"},
     "limits": "each row's own unit", "designs": "gains as gains; limits in each row's own unit",
     "inter_sample": {"peak_gap_samples": "m", "peak_gap_fine": "m", "peak_coil_samples": "A", "peak_coil_fine": "A",
                      "sample_mismatch": "1", "gap_excess": "1", "tolerance": "1"},
     "anti_windup": {"peak_gap_error": "m", "overshoot": "m", "peak_sc_current": "A", "peak_coil_command": "A",
-                    "final_gap_error": "m", "t": "s", "gap_error": "m", "coil_command": "A", "sc_current": "A"},
+                    "final_gap_error": "m", "t": "s", "gap_error": "m", "coil_command": "A", "sc_current": "A",
+                    "peak_current_command": "A", "peak_integral_command": "A", "peak_voltage_command": "V", "current_command": "A",
+                    "integral_command": "A", "voltage_command": "V"},
     "sweep": {"sample_rate_hz": "Hz", "Ms": "1", "phase_margin": "rad", "delay_margin": "s", "gain_margin_upper": "1",
               "gain_margin_lower": "1", "peak_coil_step": "A", "spectral_radius": "1"},
     "host": {"max_relative_error": "1", "float_max_relative_error": "1", "static_checks": {"step_stack_bytes": "bytes"}},
     "target": {"flash": "bytes", "ram": "bytes", "stack": "bytes", "max_ulp": "ULP", "sizes": "bytes"},
     "law": {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m", "increment": "1 (x3 per m of error)",
-            "feedthrough": "1", "coil_limit": "A"},
+            "feedthrough": "1", "coil_limit": "A",
+            "chopper": {"resistance": "V/A (R / N, per ampere-turn)", "current_low": "A", "current_high": "A", "voltage_low": "V",
+                        "voltage_high": "V"}},
     "analog": "SI of the analog states (m, m/s, A, m/s^2) and commands (A)", "closed_loop": "SI, per sample",
-    "car": "its own map: car.units", "diagnostics": {"peak_gap_error": "m", "peak_coil_command": "A", "peak_coil_command_unsaturated": "A",
-                                                         "peak_channel_sc_current": "A"},
+    "car": "its own map: car.units", "diagnostics": {"peak_gap_error": "m", "peak_coil_command": "A (a voltage-driven chopper's: V)",
+                                                         "peak_coil_command_unsaturated": "A (a voltage-driven chopper's: V)",
+                                                         "peak_channel_sc_current": "A", "peak_channel_voltage": "V"},
 }
 
 
@@ -187,9 +194,6 @@ def export_study(problem: Problem, controller: Controller, out_dir: Path, *, pro
     ExportResult
         ``status`` is ok, limits_not_met, proof_failed or unstable; controller.json is its ``to_dict``.
     """
-    from ..schema.magnet import refuse_normal_conducting
-
-    refuse_normal_conducting(problem, "export")
     if retune not in RETUNE:
         raise ValueError(f"retune must be one of {', '.join(RETUNE)}, not {retune!r}")
     if controller.gains is None:
@@ -297,12 +301,20 @@ def _scenario_runs(digital: DigitalController, scenarios: dict) -> tuple[dict, d
 
 
 def _scenario_peaks(response, linear) -> dict:
-    """Peaks of one scenario on the module loop, the law saturating (``response``) and unsaturated (``linear``)."""
-    return {"peak_gap_error": response.peak("gap_error")[1], "peak_coil_current": response.peak("coil_ampere_turns")[1],
-            "peak_sc_current": response.peak("sc_ampere_turns")[1],
-            "peak_coil_command": float(np.max(np.abs(response.commands[:, 0]))),
-            "peak_coil_command_linear": float(np.max(np.abs(linear.commands[:, 0]))),
-            "peak_coil_current_linear": linear.peak("coil_ampere_turns")[1]}
+    """Peaks of one scenario on the module loop, the law saturating (``response``) and unsaturated (``linear``); a
+    normal-conducting magnet's "coil command" is its chopper's held command, and its voltage, flux density and current
+    rate are the loop's."""
+    out = {"peak_gap_error": response.peak("gap_error")[1], "peak_coil_current": response.peak("coil_ampere_turns")[1],
+           "peak_coil_command": float(np.max(np.abs(response.commands[:, 0]))),
+           "peak_coil_command_linear": float(np.max(np.abs(linear.commands[:, 0]))),
+           "peak_coil_current_linear": linear.peak("coil_ampere_turns")[1]}
+    if "voltage" in response.names:
+        out["peak_current_command"] = float(np.max(np.abs(response.second)))
+        for name in ("voltage", "flux_density", "current_rate"):
+            out[f"peak_{name}"], out[f"peak_{name}_linear"] = response.peak(name)[1], linear.peak(name)[1]
+    else:
+        out["peak_sc_current"] = response.peak("sc_ampere_turns")[1]
+    return out
 
 
 def _all_modules_peaks(digital: DigitalController, scenario) -> dict:
@@ -311,10 +323,15 @@ def _all_modules_peaks(digital: DigitalController, scenario) -> dict:
     law = digital.c_law
     run = digital.run(law, scenario)
     unsaturated = digital.run(law.linear(), scenario).coil_command
-    return {"peak_gap_error": float(np.max(np.abs(run.gap_error))), "peak_coil_command": float(np.max(np.abs(run.coil_command))),
-            "peak_coil_command_unsaturated": float(np.max(np.abs(unsaturated))),
-            "samples_at_or_beyond_limit": int(np.sum(np.any(np.abs(run.coil_command) >= law.coil_limit, axis=1))),
-            "peak_channel_sc_current": float(np.max(np.abs(run.response.y[:, 2::len(SAMPLED_OUTPUT_NAMES)])))}
+    per = len(run.response.names)
+    out = {"peak_gap_error": float(np.max(np.abs(run.gap_error))), "peak_coil_command": float(np.max(np.abs(run.coil_command))),
+           "peak_coil_command_unsaturated": float(np.max(np.abs(unsaturated))),
+           "samples_at_or_beyond_limit": int(np.sum(np.any(np.abs(run.coil_command) >= law.command_limit, axis=1)))}
+    if law.chopper is None:
+        out["peak_channel_sc_current"] = float(np.max(np.abs(run.response.y[:, 2::per])))
+    else:
+        out["peak_channel_voltage"] = float(np.max(np.abs(run.response.y[:, run.response.names.index("voltage")::per])))
+    return out
 
 
 def _inter_sample_check(loop, response) -> dict:
@@ -329,7 +346,7 @@ def _loop_matrices(loop, law) -> dict:
     closed = loop.closed_loop(law)
     gain = loop.loop_gain(law)
     return {
-        "analog": {"states": list(loop.state_names), "inputs": ["coil_command", "sc_command", "Fd", "g"],
+        "analog": {"states": list(loop.state_names), "inputs": [*held_command_names(loop.model.structure), "Fd", "g"],
                    "A": loop.A.tolist(), "B": loop.B.tolist(), "Phi": loop.Phi.tolist(),
                    "Gamma_late": loop.Gamma_late.tolist(), "Gamma_early": loop.Gamma_early.tolist(),
                    "hold_lag_samples": loop.hold_lag, "delay_split": loop.split},

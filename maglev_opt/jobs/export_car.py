@@ -33,7 +33,9 @@ CAR_UNITS = {"peak_gap_error": "m", "peak_coil_current": "A", "peak_coil_command
              "peak_sc_current": "A", "peak_sc_ramp_rate": "A/s", "min_gap": "m", "contact_time": "s", "arrival_times": "s",
              "height_along_axis": "m", "speed": "m/s", "horizon": "s", "samples_at_or_beyond_limit": "1 (samples)",
              "small_signal": "1 (relative to the linear car's peak)", "t": "s", "gap_error": "m", "coil_command": "A",
-             "sc_current": "A"}
+             "sc_current": "A", "peak_current_swing_unsaturated": "A", "peak_voltage_unsaturated": "V",
+             "peak_flux_density_unsaturated": "T", "peak_current_rate_unsaturated": "A/s",
+             "peak_chopper_command": "A (a voltage-driven chopper's: V)"}
 
 
 class FlownCar(NamedTuple):
@@ -54,7 +56,16 @@ def _car_entry(car, law: VehicleLaw, run, unsat) -> dict:
     """Per-module peaks of one car run (``unsat``: the same scenario with the law unsaturated, when ``run`` saturated)."""
     per = lambda a: [float(v) for v in a]  # noqa: E731
     cmd = np.max(np.abs(run.coil_command), axis=0)
-    saturated = np.abs(run.coil_command) >= law.coil_limit
+    saturated = law.saturated(run.coil_command, run.sc_command)
+    if car.car.normal_conducting:
+        # a chopper's held command, and the magnet's own signals of the law unsaturated (the quantities its limits read)
+        linear = unsat if unsat is not None else run
+        entry = {"peak_gap_error": per(run.peak_gap_error), "peak_coil_current": per(run.peak_coil), "peak_chopper_command": per(cmd),
+                 "peak_current_swing_unsaturated": per(linear.peaks["coil"]),
+                 **{f"peak_{k}_unsaturated": per(linear.peaks[k]) for k in ("voltage", "flux_density", "current_rate")},
+                 "samples_at_or_beyond_limit": int(np.sum(np.any(saturated, axis=1))), "saturated": bool(np.any(saturated)),
+                 "steps": int(len(run.t) - 1)}
+        return entry
     entry = {"peak_gap_error": per(run.peak_gap_error), "peak_coil_current": per(run.peak_coil), "peak_coil_command": per(cmd),
              "peak_coil_command_unsaturated": per(np.max(np.abs(unsat.coil_command), axis=0)) if unsat is not None else per(cmd),
              "peak_coil_current_unsaturated": per(unsat.peak_coil) if unsat is not None else per(run.peak_coil),
@@ -88,6 +99,13 @@ def _car_limits(problem: Problem, model_name: str, entry: dict, scenario: str, n
 
     if gap_bound > 0:
         worst("gap_error", entry["peak_gap_error"], gap_bound, "m")
+    if problem.section("magnet").normal_conducting:
+        # the magnet's own limits at every magnet, on the law unsaturated (within them nothing saturates)
+        from ..analysis.limits import magnet_limits
+
+        for kind, bound, unit in magnet_limits(problem):
+            worst(kind, entry[f"peak_{kind}_unsaturated"], bound, unit)
+        return rows
     if coil > 0:
         # the coil's ampere-turns with the law unsaturated, the quantity the tuner, the vehicle stage and the sampled loop's
         # check limit (the saturating law's are clipped by construction); whether a module's command reached the limit
@@ -119,13 +137,17 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
     body = vehicle_body(problem, model.plant)
     if law.n_modules != body.geometry.axis_rows.shape[0]:
         raise ValueError(f"the law has {law.n_modules} modules, the car {body.geometry.axis_rows.shape[0]}")
-    car = sampled_car(model.structure, list(model.loop_parameters), body, ctrl.sample_rate_hz, ctrl.computation_delay)
+    car = sampled_car(model.structure, list(model.loop_parameters), body, ctrl.sample_rate_hz, ctrl.computation_delay, coil=model.coil)
     scenarios = nonlinear_vehicle_scenarios(problem, body)
-    plant = model.plant if model.plant.has_nonlinear_model and nonlinear else None
+    electrical = model.structure.normal_conducting
+    plant = model.plant if model.plant.has_nonlinear_model and nonlinear and not electrical else None
     frames = len(body.layout.frames)
     carried = f"{body.n_magnets} magnets" + (f" on {frames} levitation frames" if frames else "")
-    out = {"model": {"linear": f"the analog car of {carried} (coupled rigid body, linearized magnets, coil lag, anti-aliasing "
-                               "filters), zero-order hold on every magnet's coil and superconducting commands",
+    linear_model = (f"the analog car of {carried} (coupled rigid body, linearized magnets, each magnet's linearized circuit "
+                    "phi' = wc (Ic - dI), anti-aliasing filters), zero-order hold on every magnet's chopper command" if electrical else
+                    f"the analog car of {carried} (coupled rigid body, linearized magnets, coil lag, anti-aliasing "
+                    "filters), zero-order hold on every magnet's coil and superconducting commands")
+    out = {"model": {"linear": linear_model,
                      "nonlinear": f"the same car on its {body.n_magnets} nonlinear magnets K_m (I0 + c + s)^2 / gap^2 (K_m: each "
                                   "magnet's share of the loop's K, in proportion to its nominal force), the discrete law held "
                                   "between samples (exponential trapezoidal rule on the magnets' departure from linear)"},
@@ -139,7 +161,13 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
                            "height_along_axis": float(step.heights[0]),
                            "arrivals_inside_a_period": int(np.sum(np.abs(step.arrival / car.period - np.round(step.arrival / car.period)) > 1e-9))}
     if plant is None:
-        out["nonlinear_skipped"] = "the problem gives no operating point for the nonlinear magnets (plant.nominal_gap)" if nonlinear else "not requested"
+        out["nonlinear_skipped"] = ("not requested" if not nonlinear else
+                                    "the sampled car's nonlinear magnets are the hybrid's; a normal-conducting magnet's nonlinear "
+                                    "circuit (back-EMF, L(z), the chopper's saturation) is flown by the vehicle stage's nonlinear car, "
+                                    "with the continuous law" if electrical else
+                                    "the problem gives no operating point for the nonlinear magnets (plant.nominal_gap)")
+        if electrical:
+            del out["model"]["nonlinear"]
     rows: list[dict] = []
     flights = [(name, model_name, sc, p) for name, sc in scenarios.items() for model_name, p in (("linear", None), ("nonlinear", plant))
                if not (model_name == "nonlinear" and p is None)]
@@ -147,7 +175,7 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
     def fly(flight):
         _, _, sc, p = flight
         run = _car_run(car, law, sc, p)
-        unsat = _car_run(car, law.linear(), sc, p) if np.any(np.abs(run.coil_command) >= law.coil_limit) else None
+        unsat = _car_run(car, law.linear(), sc, p) if np.any(law.saturated(run.coil_command, run.sc_command)) else None
         return run, unsat
 
     # The flights are independent (a car, a law and a scenario each): on the cores, in order of the list.

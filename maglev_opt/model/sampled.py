@@ -21,6 +21,14 @@ period at theta (the modified z-transform), which is exact too.
 The sensors are sampled at t_k^- (just before the hold updates), so an ideal
 acceleration sensor reads the force of the command held during the previous
 period; there is no algebraic loop in the sampled loop.
+
+A normal-conducting magnet (``structure.normal_conducting``) has one held command, the chopper's: its analog side is
+the linearized circuit of :mod:`.closed_loop`, phi' = wc (Ic - dI) with dI = phi + (Kz / KIc)(g - x), where the
+continuous loop has it. With an inner current loop that loop is the chopper's own (outside the controller's sampling
+and delay, as the continuous loop poses it) and the held command is its current command Ic; without one the held
+command is the chopper's voltage dV = R Ic. The digital law (:class:`ChopperLaw`) forms the PI's current command
+Ic = Kf ((1 + fb) e + x3), saturates it within the coil's current range and, without an inner loop, the voltage at
+the chopper's +-V_max; with anti-windup it integrates the error the saturated command acts on.
 """
 
 from __future__ import annotations
@@ -43,12 +51,30 @@ from .magnet import OperatingPoint, magnet_force
 #: output here: the held superconducting command changes once a period, so its rate is the increment over the
 #: period (analysis.sampled computes it from sc_ampere_turns).
 SAMPLED_OUTPUT_NAMES = OUTPUT_NAMES[:4]
+#: A normal-conducting magnet's: the gap error, the whole current's deviation (ampere-turns), the chopper's voltage
+#: deviation, the acceleration, the flux density's deviation and the current's rate the voltage drives (dV - R dI) / L0.
+NORMAL_CONDUCTING_SAMPLED_OUTPUT_NAMES = ("gap_error", "coil_ampere_turns", "voltage", "acceleration", "flux_density", "current_rate")
 
 #: The digital controller's outputs, taken by the hold: control-coil and superconducting-coil ampere-turns.
 COMMAND_NAMES = ("coil_command", "sc_command")
+#: A normal-conducting magnet's, the first held: with the chopper's inner current loop, its current command (after
+#: saturation) and the integrator's share of it; on a voltage-driven chopper, the voltage and the current command it
+#: stands for.
+CURRENT_LOOP_COMMAND_NAMES = ("current_command", "integral_command")
+VOLTAGE_DRIVE_COMMAND_NAMES = ("voltage_command", "current_command")
 #: What the digital controller samples: the anti-aliased gap error g - x, magnet velocity and acceleration.
 MEASUREMENT_NAMES = ("gap", "velocity", "acceleration")
 SENSOR_NAMES = ("gap_sensor", "velocity_sensor", "acceleration_sensor")
+
+
+def sampled_output_names(structure: LoopStructure) -> tuple[str, ...]:
+    return NORMAL_CONDUCTING_SAMPLED_OUTPUT_NAMES if structure.normal_conducting else SAMPLED_OUTPUT_NAMES
+
+
+def held_command_names(structure: LoopStructure) -> tuple[str, ...]:
+    """The commands the hold takes, per loop: both coils' for the hybrid magnet, the chopper's one for a normal-conducting
+    magnet (:class:`ChopperLaw`: its current command or its voltage)."""
+    return ("chopper_command",) if structure.normal_conducting else COMMAND_NAMES
 
 
 @cache
@@ -58,32 +84,52 @@ def analog_plant_function(structure: LoopStructure) -> ca.Function:
     Inputs (coil_command, sc_command, Fd, g); measurements (gap, velocity,
     acceleration) after the anti-aliasing filters; outputs as the continuous
     loop's (gap_error, coil_ampere_turns, sc_ampere_turns, acceleration).
+    A normal-conducting magnet's: inputs (current command, Fd, g) (a voltage-driven chopper's voltage is R times its
+    current command: :func:`sampled_loop` scales the column), outputs :data:`NORMAL_CONDUCTING_SAMPLED_OUTPUT_NAMES`.
     ``loop.delay`` is not in these matrices: the discretization applies it exactly.
     """
+    nc = structure.normal_conducting
     plant = ca.SX.sym("plant", 3)
-    loop = ca.SX.sym("loop", 3)
+    loop = ca.SX.sym("loop", structure.n_loop)
     m, Kz, KIc = (plant[i] for i in range(3))
     tau, w_sensor = loop[0], loop[1]
     names = analog_state_names(structure)
+    n_held = len(held_command_names(structure))
     X = ca.SX.sym("X", len(names))
-    U = ca.SX.sym("U", 4)
+    U = ca.SX.sym("U", n_held + 2)
     x, v = X[0], X[1]
-    coil_command, sc_command, Fd, g = (U[i] for i in range(4))
-    coil = X[2] if structure.coil_lag else coil_command
+    Fd, g = U[n_held], U[n_held + 1]
     spring = Kz * (x - g) if structure.stiffness_on_gap else Kz * x
-    # The physical gust Fd: the worksheet's Fd/m slip belongs to its algebraic loop, which sampling removes.
-    a = (spring + KIc * (coil + sc_command) + Fd) / m
-    raw = ca.vertcat(g - x, v, a)
-    rates = [v, a]
-    if structure.coil_lag:
-        rates.append((coil_command - coil) / tau)
+    rates = [v]
+    if nc:
+        # The linearized circuit (closed_loop's docstring): phi' = wc (Ic - dI), the voltage R dI + L0 phi'.
+        w_c, r_turn, l_turn, b_turn = loop[3], loop[4], loop[5], loop[6]
+        flux = X[2]
+        current = flux + Kz / KIc * (g - x)
+        flux_rate = w_c * (U[0] - current)
+        voltage = r_turn * current + l_turn * flux_rate
+        a = (spring + KIc * current + Fd) / m
+        rates += [a, flux_rate]
+        raw = ca.vertcat(g - x, v, a)
+    else:
+        coil_command, sc_command = U[0], U[1]
+        coil = X[2] if structure.coil_lag else coil_command
+        # The physical gust Fd: the worksheet's Fd/m slip belongs to its algebraic loop, which sampling removes.
+        a = (spring + KIc * (coil + sc_command) + Fd) / m
+        raw = ca.vertcat(g - x, v, a)
+        rates.append(a)
+        if structure.coil_lag:
+            rates.append((coil_command - coil) / tau)
     measured = raw
     if structure.sensor_filter:
-        sensors = X[len(names) - 3:]
+        sensors = X[len(names) - raw.numel():]
         rates.append(w_sensor * (raw - sensors))
         measured = sensors
     xdot = ca.vertcat(*rates)
-    outputs = ca.vertcat(g - x, coil, sc_command, a)
+    if nc:
+        outputs = ca.vertcat(g - x, current, voltage, a, b_turn * flux, flux_rate)
+    else:
+        outputs = ca.vertcat(g - x, coil, sc_command, a)
     mats = [ca.jacobian(xdot, X), ca.jacobian(xdot, U), ca.jacobian(measured, X), ca.jacobian(measured, U),
             ca.jacobian(outputs, X), ca.jacobian(outputs, U)]
     mats = [ca.substitute(M, ca.vertcat(X, U), ca.SX.zeros(X.numel() + U.numel())) for M in mats]
@@ -91,6 +137,8 @@ def analog_plant_function(structure: LoopStructure) -> ca.Function:
 
 
 def analog_state_names(structure: LoopStructure) -> tuple[str, ...]:
+    if structure.normal_conducting:
+        return ("x", "v", "flux") + (SENSOR_NAMES if structure.sensor_filter else ())
     return ("x", "v") + (("coil",) if structure.coil_lag else ()) + (SENSOR_NAMES if structure.sensor_filter else ())
 
 
@@ -115,6 +163,68 @@ def foh_input_matrices(A: np.ndarray, B: np.ndarray, period: float) -> tuple[np.
     aug[:n, :n], aug[:n, n:n + m], aug[n:n + m, n + m:] = A, B, np.eye(m)
     E = expm_balanced(aug * period)
     return E[:n, n:n + m], E[:n, n + m:]
+
+
+@dataclass(frozen=True)
+class ChopperLaw:
+    """A normal-conducting magnet's chopper in the digital law, in deviations from the operating point (volts and
+    ampere-turns, per magnet: each of a module's magnets gets the same command on its own chopper).
+
+    The outer loop's current command Ic is saturated within the coil's current range (the whole current between 0 and
+    I_max). With the chopper's inner current loop that is the command held (the chopper's current controller
+    produces and limits its own voltage, outside this law). On a voltage-driven chopper the command held is the voltage
+    dV = R Ic, saturated at the chopper's +-V_max (in deviations, -V_max - R I0 to V_max - R I0). With anti-windup the
+    integrator integrates the error the saturated command acts on: e_hat solves Kf ((1 + fb) e_hat + x3) = (W Ic')_j
+    with Ic' the current command the held command stands for (Ic_sat + (dV_sat - dV) / R on a voltage drive;
+    :func:`_chopper_terms`).
+    """
+
+    resistance: float  # R / N [V per ampere-turn]
+    current_loop: bool
+    current_low: float = -math.inf  # -N I0 [A]
+    current_high: float = math.inf  # N (I_max - I0) [A]
+    voltage_low: float = -math.inf  # -V_max - R I0 [V]
+    voltage_high: float = math.inf  # V_max - R I0 [V]
+
+    def linear(self) -> ChopperLaw:
+        return ChopperLaw(self.resistance, self.current_loop)
+
+    @property
+    def command_names(self) -> tuple[str, str]:
+        return CURRENT_LOOP_COMMAND_NAMES if self.current_loop else VOLTAGE_DRIVE_COMMAND_NAMES
+
+    @property
+    def command_limit(self) -> float:
+        """The held command's headroom on the tighter side: N (I_max - I0) of the current, or V_max - R I0."""
+        return (min(-self.current_low, self.current_high) if self.current_loop
+                else min(-self.voltage_low, self.voltage_high, self.resistance * -self.current_low, self.resistance * self.current_high))
+
+    def saturated(self, first, second) -> np.ndarray:
+        """Where the current command (or, on a voltage drive, the voltage) is at a bound of its range."""
+        current = np.asarray(first if self.current_loop else second, dtype=float)
+        out = (current <= self.current_low) | (current >= self.current_high)
+        if not self.current_loop:
+            voltage = np.asarray(first, dtype=float)
+            out |= (voltage <= self.voltage_low) | (voltage >= self.voltage_high)
+        return out
+
+    def command_map(self, Kf: float, feedthrough: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Ke, Kx, Km) of the unsaturated held command c = Ke e + Kx x3: Ic = Kf (1 + fb) e + Kf x3, or R times it."""
+        k = 1.0 if self.current_loop else self.resistance
+        return np.array([k * Kf * (1.0 + feedthrough)]), np.array([k * Kf]), np.zeros((1, 3))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def chopper_law(coil, saturated: bool = True) -> ChopperLaw:
+    """The :class:`ChopperLaw` of a normal-conducting magnet's coil (:class:`~maglev_opt.schema.magnet.NormalConductingCoil`)."""
+    law = ChopperLaw(coil.resistance / coil.turns, coil.current_loop)
+    if not saturated:
+        return law
+    N = coil.turns
+    return dataclasses.replace(law, current_low=-N * coil.bias_current, current_high=N * (coil.current_limit - coil.bias_current),
+                               voltage_low=-coil.voltage_limit - coil.bias_voltage, voltage_high=coil.voltage_limit - coil.bias_voltage)
 
 
 class StepSignature(NamedTuple):
@@ -148,7 +258,32 @@ class ControlLaw:
     feedthrough: float
     coil_limit: float = math.inf
     anti_windup: bool = True
+    chopper: ChopperLaw | None = None  # a normal-conducting magnet's (None: the hybrid's coils)
     _coefficients: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    @property
+    def command_names(self) -> tuple[str, str]:
+        return COMMAND_NAMES if self.chopper is None else self.chopper.command_names
+
+    @property
+    def command_limit(self) -> float:
+        """The first command's saturation (the one the anti-windup demonstration overdrives): the coil limit, or the
+        chopper's (:attr:`ChopperLaw.command_limit`)."""
+        return self.coil_limit if self.chopper is None else self.chopper.command_limit
+
+    def saturated(self, first, second) -> np.ndarray:
+        """Where the law's saturation acted, from its two commands (arrays of one shape): the coil command at +-coil_limit,
+        or a chopper's current command or voltage at a bound of its range (:meth:`ChopperLaw.saturated`)."""
+        if self.chopper is None:
+            return np.abs(np.asarray(first)) >= self.coil_limit
+        return self.chopper.saturated(first, second)
+
+    def command_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Ke, Kx, Km): the unsaturated held commands c = Ke e + Kx x3 + Km y of the error e, the integrator x3 and the
+        measurements y: the hybrid's [Kf e, Kf (x3 + fb e)], or a normal-conducting magnet's voltage (:class:`ChopperLaw`)."""
+        if self.chopper is not None:
+            return self.chopper.command_map(self.Kf, self.feedthrough)
+        return np.array([self.Kf, self.Kf * self.feedthrough]), np.array([0.0, self.Kf]), np.zeros((2, 3))
 
     @property
     def loops(self) -> tuple[ControlLaw]:
@@ -163,14 +298,14 @@ class ControlLaw:
 
     @property
     def signature(self) -> StepSignature:
-        """state [x3]; one input, the module's [gap, velocity, acceleration]; scalar outputs."""
+        """state [x3]; one input, the module's [gap, velocity, acceleration] (and current); scalar outputs."""
         return StepSignature(1, (("measurements", 3),), (1, 1, 1))
 
     @staticmethod
     def sensors(blocks):
         """(gaps, velocities, accelerations) of the step's inputs: the one module's three sensors."""
         (m,) = blocks
-        return [m[0]], [m[1]], [m[2]]
+        return tuple([v] for v in m)
 
     def step(self, x3, measurements, dtype=np.float64):
         """(x3_next, coil_command, sc_command) for one sample, in ``dtype`` arithmetic (float32 for the float build)."""
@@ -191,10 +326,12 @@ class ControlLaw:
 
     def linear(self) -> ControlLaw:
         """The same law without saturation (the loop the margins and eigenvalues describe)."""
-        return ControlLaw(self.Ka, self.Kv, self.Ki, self.Kf, self.increment, self.feedthrough, math.inf, self.anti_windup)
+        return ControlLaw(self.Ka, self.Kv, self.Ki, self.Kf, self.increment, self.feedthrough, math.inf, self.anti_windup,
+                          None if self.chopper is None else self.chopper.linear())
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in ("Ka", "Kv", "Ki", "Kf", "increment", "feedthrough", "coil_limit", "anti_windup")}
+        d = {k: getattr(self, k) for k in ("Ka", "Kv", "Ki", "Kf", "increment", "feedthrough", "coil_limit", "anti_windup")}
+        return d if self.chopper is None else d | {"chopper": self.chopper.to_dict()}
 
 
 _ONE_MODULE = np.ones((1, 1))
@@ -221,7 +358,12 @@ class VehicleLaw:
     rows: np.ndarray  # (n_loops, n_modules), orthonormal
     coil_limit: float = math.inf
     anti_windup: bool = True
+    chopper: ChopperLaw | None = None  # every magnet's chopper (a normal-conducting magnet's), saturated per module
     _coefficients: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    command_names = ControlLaw.command_names
+    command_limit = ControlLaw.command_limit
+    saturated = ControlLaw.saturated
 
     @property
     def n_channels(self) -> int:
@@ -240,7 +382,7 @@ class VehicleLaw:
         if W.shape[0] != W.shape[1] or not np.array_equal(W, np.eye(W.shape[0])) or len(set(self.loops)) != 1:
             return None
         one = self.loops[0]
-        return dataclasses.replace(one, coil_limit=self.coil_limit, anti_windup=self.anti_windup)
+        return dataclasses.replace(one, coil_limit=self.coil_limit, anti_windup=self.anti_windup, chopper=self.chopper)
 
     @property
     def c_law(self) -> ControlLaw | VehicleLaw:
@@ -253,43 +395,45 @@ class VehicleLaw:
         if self.module_law is None:
             return step
 
-        def each(state, gaps, velocities, accelerations):
-            out = [step(state[i], (gaps[i], velocities[i], accelerations[i])) for i in range(self.n_modules)]
+        def each(state, *signals):
+            out = [step(state[i], tuple(s[i] for s in signals)) for i in range(self.n_modules)]
             return tuple(np.array([o[j] for o in out], dtype=float) for j in range(3))
 
         return each
 
     @property
     def signature(self) -> StepSignature:
-        """state: the loops' integrators; inputs: every module's gap, velocity and acceleration; outputs per module."""
+        """state: the loops' integrators; inputs: every module's gap, velocity and acceleration (and a normal-conducting
+        magnet's current); outputs per module."""
         n, m = self.n_channels, self.n_modules
         return StepSignature(n, tuple((name, m) for name in MEASUREMENT_NAMES), (n, m, m))
 
     @staticmethod
     def sensors(blocks):
-        gaps, velocities, accelerations = blocks
-        return gaps, velocities, accelerations
+        return tuple(blocks)
 
-    def step(self, state, gaps, velocities, accelerations, dtype=np.float64):
-        """(state_next (n_channels,), coil_commands (n_modules,), sc_commands (n_modules,)) in ``dtype`` arithmetic."""
-        return self.step_blocks(state, (gaps, velocities, accelerations), dtype)
+    def step(self, state, *signals, dtype=np.float64):
+        """(state_next (n_channels,), first commands (n_modules,), second commands (n_modules,)) in ``dtype`` arithmetic:
+        ``signals`` every module's gaps, velocities and accelerations; the commands :attr:`command_names`."""
+        return self.step_blocks(state, signals, dtype)
 
     def step_blocks(self, state, blocks, dtype=np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return _numeric_step(self, state, blocks, dtype)
 
     def step_of(self, call):
-        def step(state, gaps, velocities, accelerations):
-            return tuple(np.array(v) for v in call(state, gaps, velocities, accelerations))
+        def step(state, *signals):
+            return tuple(np.array(v) for v in call(state, *signals))
 
         return step
 
     def linear(self) -> VehicleLaw:
-        return VehicleLaw(self.loops, self.rows, math.inf, self.anti_windup)
+        return VehicleLaw(self.loops, self.rows, math.inf, self.anti_windup, None if self.chopper is None else self.chopper.linear())
 
     def to_dict(self) -> dict:
         # "channels": the loop laws, one per row (a modal controller's rows are its channels)
-        return {"channels": [c.to_dict() for c in self.loops], "rows": self.rows.tolist(), "coil_limit": self.coil_limit,
-                "anti_windup": self.anti_windup}
+        d = {"channels": [c.to_dict() for c in self.loops], "rows": self.rows.tolist(), "coil_limit": self.coil_limit,
+             "anti_windup": self.anti_windup}
+        return d if self.chopper is None else d | {"chopper": self.chopper.to_dict()}
 
 
 def _combine(weights, values, zero):
@@ -317,6 +461,8 @@ def step_terms(law: ControlLaw | VehicleLaw, state, blocks, dtype, clip):
     W, A, loops, limit, zero = _coefficients(law, dtype)
     errors = [(_combine(w, gaps, zero) - Kv * _combine(w, velocities, zero)) - Ka * _combine(w, accelerations, zero)
               for w, (Ka, Kv, _, _, _) in zip(W, loops)]
+    if law.chopper is not None:
+        return _chopper_terms(law, state, errors, dtype, clip)
     coil = [_combine(row, errors, zero) for row in A]
     if limit is not None:
         coil = [clip(u, -limit, limit) for u in coil]
@@ -326,6 +472,66 @@ def step_terms(law: ControlLaw | VehicleLaw, state, blocks, dtype, clip):
         integral.append(state[j] + fb * e_hat)  # sc_j = Kf_j times this
         state_next.append(state[j] + inc * e_hat)
     return state_next, coil, [_combine(row, integral, zero) for row in A]
+
+
+def _chopper_terms(law, state, errors, dtype, clip):
+    """:func:`step_terms` of a normal-conducting magnet's law (:class:`ChopperLaw`): per module the current command
+    Ic = (A e)_i + (A (x3 + fb e))_i saturated within the current range; held as it is (the chopper's current loop) or
+    as the voltage R Ic saturated at the chopper's limits.
+
+    With anti-windup each loop integrates e_hat = e + (W d)_j / (Kf_j (1 + fb_j)), d each module's saturation excess
+    (the held command's current less the unsaturated one: Ic_sat - Ic, plus (V_sat - V) / R on a voltage drive). That is
+    the e_hat of Kf ((1 + fb) e_hat + x3) = (W Ic')_j, Ic' the current the held command stands for (W W^T = I), written
+    as a correction of e: exactly e where nothing saturated (every difference is then an exact zero), and free of the
+    cancellation of x3 that solving for e_hat directly would cost the float build."""
+    W, A, loops, _, zero = _coefficients(law, dtype)
+    r, i_lo, i_hi, v_lo, v_hi = _chopper_coefficients(law, dtype)
+    integral = [_combine(row, [state[j] + fb * errors[j] for j, (_, _, _, fb, _) in enumerate(loops)], zero) for row in A]
+    unsaturated = [p + q for p, q in zip((_combine(row, errors, zero) for row in A), integral)]
+    command = [clip(c, i_lo, i_hi) for c in unsaturated] if i_lo is not None else unsaturated
+    if law.chopper.current_loop:
+        held, second = command, integral
+        excess = [c - u for c, u in zip(command, unsaturated)]
+    else:
+        voltage = [r * c for c in command]
+        held = [clip(v, v_lo, v_hi) for v in voltage] if v_lo is not None else voltage
+        second = command
+        excess = [(c - u) + (h - v) / r for c, u, h, v in zip(command, unsaturated, held, voltage)]
+    if law.anti_windup:
+        e_hat = [errors[j] + _combine(w, excess, zero) / gain for j, (w, gain) in enumerate(zip(W, _loop_gains(law, dtype)))]
+    else:
+        e_hat = errors
+    state_next = [state[j] + inc * e_hat[j] for j, (_, _, _, _, inc) in enumerate(loops)]
+    return state_next, held, second
+
+
+def _chopper_coefficients(law, dtype):
+    """(R / N, current range, voltage range) of ``law.chopper`` as constants of the arithmetic; None for an unbounded range."""
+    key = ("chopper", dtype)
+    found = law._coefficients.get(key)
+    if found is None:
+        c = (lambda v: dtype(v)) if dtype is not None else float
+        ch = law.chopper
+
+        def bound(v):
+            return c(v) if math.isfinite(v) else None
+
+        found = (c(ch.resistance), bound(ch.current_low), bound(ch.current_high), bound(ch.voltage_low), bound(ch.voltage_high))
+        if (found[1] is None) != (found[2] is None) or (found[3] is None) != (found[4] is None):
+            raise ValueError("a chopper's current and voltage ranges are bounded on both sides or on neither")
+        law._coefficients[key] = found
+    return found
+
+
+def _loop_gains(law, dtype):
+    """Kf (1 + fb) of each loop, as constants of the arithmetic: the current command per unit of error."""
+    key = ("loop gains", dtype)
+    found = law._coefficients.get(key)
+    if found is None:
+        c = (lambda v: dtype(v)) if dtype is not None else float
+        found = [c(ch.Kf * (1.0 + ch.feedthrough)) for ch in law.loops]
+        law._coefficients[key] = found
+    return found
 
 
 def _coefficients(law, dtype):
@@ -423,39 +629,59 @@ class SampledLoop:
         return 1.0 / self.period
 
     @property
+    def n_held(self) -> int:
+        """Commands the hold takes per sample: coil and superconducting command, or a normal-conducting magnet's voltage."""
+        return len(held_command_names(self.model.structure))
+
+    n_commands = n_held
+
+    @property
+    def n_measurements(self) -> int:
+        return self.Cm.shape[0]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.Co.shape[0]
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return sampled_output_names(self.model.structure)
+
+    @property
     def n_states(self) -> int:
         """Analog states, the integrator x3 and the buffered commands."""
-        return self.n_analog + 1 + 2 * (self.hold_lag + 1)
+        return self.n_analog + 1 + self.n_held * (self.hold_lag + 1)
 
-    n_commands = 2  # per sample: coil and superconducting command
-    n_measurements = 3
-    n_outputs = len(SAMPLED_OUTPUT_NAMES)
     controller_states = ()  # the shape of the controller state: one integrator
 
     def _maps(self, law: ControlLaw, broken: bool):
         """The loop's one-step affine maps: (A, B_w, B_s, B_e, C_e, C_out, D_out) in the state [x, x3, buffer].
 
         With ``broken`` the controller's error is the input e_k (the loop opened at e, where the loop
-        is one scalar signal); the measured error is the output C_e.
+        is one scalar signal; a normal-conducting magnet's inner current loop stays closed); the measured error is
+        the output C_e.
         """
-        n, nb = self.n_analog, 2 * (self.hold_lag + 1)
+        n, nh = self.n_analog, self.n_held
+        nb = nh * (self.hold_lag + 1)
         N = n + 1 + nb
-        Cm_u, Dm_w = self.Dm[:, :2], self.Dm[:, 2:]
-        M = np.array([[1.0, -law.Kv, -law.Ka]])
-        last = slice(n + 1 + nb - 2, N)  # c_{k-1-hold_lag}: the command held just before t_k
-        # measured error e_k = E_x xi_k + E_w w_k
-        E_x = np.zeros((1, N))
-        E_x[:, :n] = M @ self.Cm
-        E_x[:, last] = M @ Cm_u
-        E_w = M @ Dm_w
+        Cm_u, Dm_w = self.Dm[:, :nh], self.Dm[:, nh:]
+        M = np.zeros((1, self.n_measurements))
+        M[0, :3] = (1.0, -law.Kv, -law.Ka)
+        last = slice(N - nh, N)  # c_{k-1-hold_lag}: the command held just before t_k
+        # the measurements y_k = Y_x xi_k + Y_w w_k, the measured error e_k = M y_k
+        Y_x = np.zeros((self.n_measurements, N))
+        Y_x[:, :n] = self.Cm
+        Y_x[:, last] = Cm_u
+        E_x, E_w = M @ Y_x, M @ Dm_w
         # error the controller uses: measured (closed) or injected (broken)
         e_x, e_w, e_in = (np.zeros((1, N)), np.zeros((1, 2)), np.ones((1, 1))) if broken else (E_x, E_w, np.zeros((1, 1)))
-        # command c_k = [Kf e, Kf (x3 + fb e)]
+        # command c_k = Ke e + Kx x3 + Km y (the hybrid's [Kf e, Kf (x3 + fb e)]; a chopper's voltage)
         x3 = np.zeros((1, N))
         x3[0, n] = 1.0
-        c_x = np.vstack([law.Kf * e_x, law.Kf * (x3 + law.feedthrough * e_x)])
-        c_w = np.vstack([law.Kf * e_w, law.Kf * law.feedthrough * e_w])
-        c_e = np.vstack([law.Kf * e_in, law.Kf * law.feedthrough * e_in])
+        Ke, Kx, Km = law.command_map()
+        c_x = Ke[:, None] * e_x + Kx[:, None] * x3 + Km @ Y_x
+        c_w = Ke[:, None] * e_w + Km @ Dm_w
+        c_e = Ke[:, None] * e_in
         A = np.zeros((N, N))
         Bw, Bs, Be = np.zeros((N, 2)), np.zeros((N, 2)), np.zeros((N, 1))
         A[:n, :n] = self.Phi
@@ -467,30 +693,31 @@ class SampledLoop:
             Bw[:n] += self.Gamma_late @ c_w
             Be[:n] += self.Gamma_late @ c_e
         else:
-            j = n + 1 + 2 * (self.hold_lag - 1)
-            A[:n, j:j + 2] += self.Gamma_late
+            j = n + 1 + nh * (self.hold_lag - 1)
+            A[:n, j:j + nh] += self.Gamma_late
         A[n] = x3[0] + law.increment * e_x[0]
         Bw[n] = law.increment * e_w[0]
         Be[n] = law.increment * e_in[0]
         # buffer shift: c_k enters, the oldest leaves
-        A[n + 1:n + 3] = c_x
-        Bw[n + 1:n + 3] = c_w
-        Be[n + 1:n + 3] = c_e
+        A[n + 1:n + 1 + nh] = c_x
+        Bw[n + 1:n + 1 + nh] = c_w
+        Be[n + 1:n + 1 + nh] = c_e
         for i in range(1, self.hold_lag + 1):
-            A[n + 1 + 2 * i:n + 3 + 2 * i, n + 1 + 2 * (i - 1):n + 3 + 2 * (i - 1)] = np.eye(2)
-        C_out = np.zeros((len(SAMPLED_OUTPUT_NAMES), N))
+            A[n + 1 + nh * i:n + 1 + nh * (i + 1), n + 1 + nh * (i - 1):n + 1 + nh * i] = np.eye(nh)
+        C_out = np.zeros((self.n_outputs, N))
         C_out[:, :n] = self.Co
-        C_out[:, last] = self.Do[:, :2]
-        return A, Bw, Bs, Be, E_x, E_w, C_out, self.Do[:, 2:]
+        C_out[:, last] = self.Do[:, :nh]
+        return A, Bw, Bs, Be, E_x, E_w, C_out, self.Do[:, nh:]
 
     def state_labels(self) -> tuple[str, ...]:
-        buffer = tuple(f"{c}[k-{i + 1}]" for i in range(self.hold_lag + 1) for c in COMMAND_NAMES)
+        names = held_command_names(self.model.structure)
+        buffer = tuple(f"{c}[k-{i + 1}]" for i in range(self.hold_lag + 1) for c in names)
         return self.state_names + ("x3",) + buffer
 
     def closed_loop(self, law: ControlLaw) -> DiscreteStateSpace:
         """The linear discrete closed loop from (Fd, g) (held values; slopes enter :meth:`closed_loop_slopes`)."""
         A, Bw, _, _, _, _, C, D = self._maps(law.linear(), broken=False)
-        return DiscreteStateSpace(A, Bw, C, D, self.state_labels(), INPUT_NAMES, SAMPLED_OUTPUT_NAMES, self.period)
+        return DiscreteStateSpace(A, Bw, C, D, self.state_labels(), INPUT_NAMES, self.output_names, self.period)
 
     def closed_loop_slopes(self, law: ControlLaw) -> np.ndarray:
         return self._maps(law.linear(), broken=False)[2]
@@ -502,10 +729,12 @@ class SampledLoop:
 
     def measure(self, x: np.ndarray, held: np.ndarray, w: np.ndarray) -> np.ndarray:
         """The sampled sensors at t_k^-: analog state, the command held just before t_k, scenario inputs."""
-        return self.Cm @ x + self.Dm[:, :2] @ held + self.Dm[:, 2:] @ w
+        nh = self.n_held
+        return self.Cm @ x + self.Dm[:, :nh] @ held + self.Dm[:, nh:] @ w
 
     def outputs(self, x: np.ndarray, held: np.ndarray, w: np.ndarray) -> np.ndarray:
-        return self.Co @ x + self.Do[:, :2] @ held + self.Do[:, 2:] @ w
+        nh = self.n_held
+        return self.Co @ x + self.Do[:, :nh] @ held + self.Do[:, nh:] @ w
 
     def force_correction(self, x: np.ndarray, held: np.ndarray, w: np.ndarray) -> float:
         """Magnet force K (I0 + Ic)^2 / z^2 - F0 minus its linearization Kz (x - g) + KIc Ic, at one instant [N].
@@ -541,14 +770,21 @@ def sampled_loop(model: LoopModel, sample_rate_hz: float, computation_delay: int
     structure = model.structure
     params = (plant or model.plant).parameters
     A, B, Cm, Dm, Co, Do = (np.array(M, dtype=float) for M in analog_plant_function(structure)(params, list(model.loop_parameters)))
+    if model.coil is not None and not model.coil.current_loop:
+        # A voltage-driven chopper holds the voltage dV = R Ic: the current command's column per volt (wc = R / L0, so
+        # phi' = wc (dV / R - dI) = (dV - R dI) / L0, the circuit itself).
+        per_volt = model.coil.turns / model.coil.resistance
+        for M in (B, Dm, Do):
+            M[:, 0] *= per_volt
     T = 1.0 / sample_rate_hz
     delay = model.loop_parameters[2] if structure.pade_order else 0.0
     whole = int(math.floor(delay / T + 1e-12))
     split = delay - whole * T
     if split < 1e-12 * T:
         split = 0.0
-    Phi, G_late, G_early = zoh_input_matrices(A, B[:, :2], T, split)
-    Gw_value, Gw_slope = foh_input_matrices(A, B[:, 2:], T)
+    nh = len(held_command_names(structure))
+    Phi, G_late, G_early = zoh_input_matrices(A, B[:, :nh], T, split)
+    Gw_value, Gw_slope = foh_input_matrices(A, B[:, nh:], T)
     return SampledLoop(model, T, computation_delay, A, B, Cm, Dm, Co, Do, Phi, G_late, G_early, Gw_value, Gw_slope,
                        computation_delay + whole, split, analog_state_names(structure), plant or model.plant)
 
@@ -586,16 +822,25 @@ class ChannelLoops:
         return sum(lp.n_analog for lp in self.loops)
 
     @property
+    def n_held(self) -> int:
+        """Held commands per channel (:attr:`SampledLoop.n_held`)."""
+        return self.loops[0].n_held
+
+    @property
     def n_commands(self) -> int:
-        return 2 * len(self.loops)
+        return self.n_held * len(self.loops)
 
     @property
     def n_measurements(self) -> int:
-        return 3 * len(self.loops)
+        return self.loops[0].n_measurements * len(self.loops)
 
     @property
     def n_outputs(self) -> int:
-        return len(SAMPLED_OUTPUT_NAMES) * len(self.loops)
+        return self.loops[0].n_outputs * len(self.loops)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return self.loops[0].output_names
 
     @property
     def controller_states(self) -> tuple[int]:
@@ -613,8 +858,9 @@ class ChannelLoops:
         def shared(get):
             return np.vstack([get(lp) for lp in self.loops])
 
-        return {"Cm": diag(lambda lp: lp.Cm), "Dm_u": diag(lambda lp: lp.Dm[:, :2]), "Dm_w": shared(lambda lp: lp.Dm[:, 2:]),
-                "Co": diag(lambda lp: lp.Co), "Do_u": diag(lambda lp: lp.Do[:, :2]), "Do_w": shared(lambda lp: lp.Do[:, 2:]),
+        nh = self.n_held
+        return {"Cm": diag(lambda lp: lp.Cm), "Dm_u": diag(lambda lp: lp.Dm[:, :nh]), "Dm_w": shared(lambda lp: lp.Dm[:, nh:]),
+                "Co": diag(lambda lp: lp.Co), "Do_u": diag(lambda lp: lp.Do[:, :nh]), "Do_w": shared(lambda lp: lp.Do[:, nh:]),
                 "Phi": diag(lambda lp: lp.Phi), "Gamma_early": diag(lambda lp: lp.Gamma_early),
                 "Gamma_late": diag(lambda lp: lp.Gamma_late), "Gw_value": shared(lambda lp: lp.Gw_value),
                 "Gw_slope": shared(lambda lp: lp.Gw_slope)}
@@ -633,18 +879,20 @@ class ChannelLoops:
         return m["Phi"] @ x + m["Gamma_early"] @ early + m["Gamma_late"] @ late + m["Gw_value"] @ w + m["Gw_slope"] @ slope
 
     def module_step(self, step):
-        """``step(state, gaps, velocities, accelerations) -> (state_next, coil, sc)`` of all modules as a step of the
-        channels: ``(state, channel measurements) -> (state_next, W coil, W sc)``."""
-        W = self.rows
+        """``step(state, gaps, velocities, accelerations) -> (state_next, coil, sc)`` of all modules as a step
+        of the channels: ``(state, channel measurements) -> (state_next, W coil, W sc)``
+        (W voltage, W current command))."""
+        W, per = self.rows, self.loops[0].n_measurements
 
         def channel_step(state, measurements):
-            y = W.T @ np.asarray(measurements, dtype=float).reshape(-1, 3)  # (n_modules, 3)
-            state_next, coil, sc = step(state, y[:, 0], y[:, 1], y[:, 2])
-            return state_next, W @ np.asarray(coil, dtype=float), W @ np.asarray(sc, dtype=float)
+            y = W.T @ np.asarray(measurements, dtype=float).reshape(-1, per)  # (n_modules, per)
+            state_next, first, second = step(state, *y.T)
+            return state_next, W @ np.asarray(first, dtype=float), W @ np.asarray(second, dtype=float)
 
         return channel_step
 
     def module_sensors(self, measurements: np.ndarray) -> np.ndarray:
-        """Recorded channel measurements (N, 3 n_channels) as the modules' sensors read them, (N, 3 n_modules):
+        """Recorded channel measurements (N, p n_channels) as the modules' sensors read them, (N, p n_modules):
         every module's gap, then every velocity, then every acceleration (the central step's inputs)."""
-        return np.stack([m.reshape(-1, 3).T @ self.rows for m in measurements]).reshape(len(measurements), -1)
+        per = self.loops[0].n_measurements
+        return np.stack([m.reshape(-1, per).T @ self.rows for m in measurements]).reshape(len(measurements), -1)

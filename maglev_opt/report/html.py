@@ -906,6 +906,8 @@ class _Page:
         car = n.get("export/car/scenarios")
         if not car:
             return ""
+        if n.get("export/law/chopper"):
+            return self._export_chopper_car(car)
         rows = []
         for scen, models in car.items():
             for model in models:
@@ -929,6 +931,26 @@ class _Page:
                 f"(delay: {escape(n.get('export/car/delay_model') or '')}). Worst module of each; every module's peaks are in "
                 "summary.json (export/car), and the per-module limits (rows \"car (...)\") are in the verdict.</p>"
                 + _table(["scenario", "car", "peak coil current", "saturated", "peak gap error", "peak SC ramp rate", "smallest air gap"], rows))
+
+    def _export_chopper_car(self, car: dict) -> str:
+        """The exported law of a normal-conducting magnet on the linear sampled-data car: worst magnet of each signal."""
+        n = self.n
+
+        def worst(b, key):
+            values = n.get(f"{b}/{key}")
+            i = max(range(len(values)), key=lambda k: values[k])
+            return f"{n(f'{b}/{key}/{i}')} ({self._magnet()} {i + 1})"
+
+        rows = [[escape(scen), escape(model), worst(b, "peak_chopper_command"), n.text(f"{b}/saturated"), worst(b, "peak_gap_error"),
+                 worst(b, "peak_current_swing_unsaturated"), worst(b, "peak_voltage_unsaturated"), worst(b, "peak_current_rate_unsaturated")]
+                for scen, models in car.items() for model in models for b in [f"export/car/scenarios/{scen}/{model}"]]
+        return (f"<h3>The exported law on {self._car()}</h3>"
+                f"<p>The physical scenarios on the linear sampled-data car, the law in the loop (delay: "
+                f"{escape(n.get('export/car/delay_model') or '')}); {escape(n.get('export/car/nonlinear_skipped') or '')}. "
+                f"Worst {self._magnet()} of each; every one's peaks are in summary.json (export/car), and the per-magnet limits "
+                "(rows \"car (...)\", on the law unsaturated) are in the verdict.</p>"
+                + _table(["scenario", "car", "peak chopper command", "saturated", "peak gap error", "current swing", "voltage swing",
+                          "current rate"], rows))
 
     def _sampled_tuning(self) -> str:
         """The tuner driven against the sampled loop: each NLP solve, the bounds it held and the sampled loop's verdict."""

@@ -56,20 +56,6 @@ class MagnetSpec:
         return self.kind == "normal_conducting"
 
 
-#: What is not yet built for a normal-conducting magnet (issue #32): the digital controller and its C, whose sampled
-#: loop holds the hybrid's coil.
-NOT_YET = {"export": "the export (the digital controller, its C and their proofs) is not yet built for a normal-conducting "
-                     "magnet: its sampled loop holds the hybrid's coil"}
-
-
-def refuse_normal_conducting(problem, what: str) -> None:
-    """A one-line input error (exit 2) where ``what`` (a key of :data:`NOT_YET`) meets a normal-conducting magnet."""
-    if problem.section("magnet").normal_conducting:
-        fix = ("tune, certify, check and run it without controller.sample_rate (the vehicle stage flies the continuous "
-               "design on the nonlinear car)")
-        raise ProblemError(problem.source, "magnet.kind", NOT_YET[what], fix)
-
-
 def _check_magnet(problem) -> None:
     spec: MagnetSpec = problem.section("magnet")
     source = problem.source
@@ -79,8 +65,6 @@ def _check_magnet(problem) -> None:
                 raise ProblemError(source, f"magnet.{name}", "a normal-conducting magnet's key on a hybrid magnet",
                                    f'set magnet.kind = "normal_conducting", or remove magnet.{name}')
         return
-    if problem.gives("controller.sample_rate"):
-        refuse_normal_conducting(problem, "export")
     if problem.mode == "worksheet":
         raise ProblemError(source, "magnet.kind", "worksheet mode is the worksheet's hybrid magnet",
                            'set model.mode = "physics" for a normal-conducting magnet, or remove magnet.kind')

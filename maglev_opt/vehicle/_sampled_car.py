@@ -45,6 +45,10 @@ class AnalogCar:
     f = extra force along each magnet's axis (the nonlinear magnets' departure from their linearization).
     Measurements (gap_1, velocity_1, acceleration_1, gap_2, ...), gap = g - x along the axis (the gap error).
     Outputs (gap_error_1..n, coil_1..n (the coil's ampere-turns), sc_1..n).
+
+    A normal-conducting magnet's car (``normal_conducting``): states (q, q', flux_1..n, sensors), u = each magnet's
+    chopper command (its current command, or a voltage-driven chopper's voltage), outputs :attr:`output_names` of each
+    magnet in turn: gap error, the current's swing (ampere-turns), the voltage, the flux density, the current's rate.
     """
 
     A: np.ndarray
@@ -65,6 +69,13 @@ class AnalogCar:
     nominal_gaps: np.ndarray  # (n,) each module's z0
     shares: np.ndarray  # (n,) each module's share of the loop, over 1/n_lifting (body.current_shares)
     n_lifting: int  # the modules that carry the weight: the loop is their sum
+    normal_conducting: bool = False
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """The output blocks, n rows each."""
+        return (("gap_error", "coil", "voltage", "flux_density", "current_rate") if self.normal_conducting
+                else ("gap_error", "coil", "sc"))
 
     @property
     def n_modules(self) -> int:
@@ -79,18 +90,22 @@ class AnalogCar:
         return x[2 * nd:2 * nd + n] if self.coil_lag else u[:n]
 
 
-def analog_car(structure: LoopStructure, loop, body: VehicleBody) -> AnalogCar:
+def analog_car(structure: LoopStructure, loop, body: VehicleBody, coil=None) -> AnalogCar:
     """The analog car of ``body`` with the loop's coil lag and sensor filters (``loop`` = (coil time constant,
-    sensor bandwidth [rad/s], delay); the delay is applied by the sampling, exactly)."""
+    sensor bandwidth [rad/s], delay); the delay is applied by the sampling, exactly). A normal-conducting magnet's
+    ``loop`` goes on with its (wc, R/N, L0/N, B0/I0) and ``coil`` is its
+    :class:`~maglev_opt.schema.magnet.NormalConductingCoil`: each magnet's linearized circuit phi' = wc (Ic - dI), as the
+    module loop's (:func:`~maglev_opt.model.sampled.analog_plant_function`) and the linear car's (``LinearCoils``)."""
     J = np.asarray(body.geometry.axis_rows, dtype=float)
     n, nd = J.shape
     tau, w_s = float(loop[0]), float(loop[1])
     Kz, KIc = (np.asarray(body.magnets, dtype=float)[:, [k]] for k in (0, 1))  # columns: one row per magnet
     M_inv = np.linalg.inv(np.asarray(body.mass_matrix, dtype=float))
-    nc = n if structure.coil_lag else 0
+    electrical = structure.normal_conducting
+    nc = n if structure.coil_lag or electrical else 0
     ns = 3 * n if structure.sensor_filter else 0
     N = 2 * nd + nc + ns
-    nu, nw = 2 * n, len(LOAD_NAMES) + n
+    nu, nw = (n if electrical else 2 * n), len(LOAD_NAMES) + n
     # One linear map per signal on the stacked v = (x, u, w, f).
     cols = np.cumsum([0, N, nu, nw, n])
     X, U, Wi, F = (slice(cols[i], cols[i + 1]) for i in range(4))
@@ -104,17 +119,28 @@ def analog_car(structure: LoopStructure, loop, body: VehicleBody) -> AnalogCar:
         return out
 
     q, dq = sel(X, slice(0, nd)), sel(X, slice(nd, 2 * nd))
-    coil = sel(X, slice(2 * nd, 2 * nd + n)) if structure.coil_lag else sel(U, slice(0, n))
-    sc = sel(U, slice(n, 2 * n))
     loads, g, f = sel(Wi, slice(0, len(LOAD_NAMES))), sel(Wi, slice(len(LOAD_NAMES), nw)), sel(F, slice(0, n))
-    force = Kz * (J @ q - g) + KIc * (coil + sc) + f  # along each magnet axis
+    if electrical:
+        w_c, r_turn, l_turn, b_turn = (float(v) for v in loop[3:7])
+        # a voltage-driven chopper's command is its voltage R Ic (model.sampled.sampled_loop scales the module loop alike)
+        per_volt = 1.0 if coil.current_loop else coil.turns / coil.resistance
+        flux = sel(X, slice(2 * nd, 2 * nd + n))
+        current = flux - Kz / KIc * (J @ q - g)
+        flux_rate = w_c * (per_volt * sel(U, slice(0, n)) - current)
+        force = Kz * (J @ q - g) + KIc * current + f
+    else:
+        coil = sel(X, slice(2 * nd, 2 * nd + n)) if structure.coil_lag else sel(U, slice(0, n))
+        sc = sel(U, slice(n, 2 * n))
+        force = Kz * (J @ q - g) + KIc * (coil + sc) + f  # along each magnet axis
     generalized = (np.asarray(body.load_rows, float) @ loads - np.asarray(body.passive_stiffness, float) @ q
                    + np.asarray(body.passive_rail, float) @ g - np.asarray(body.passive_damping, float) @ dq + J.T @ force)
     ddq = M_inv @ generalized
     raw = np.empty((3 * n, dim))
     raw[0::3], raw[1::3], raw[2::3] = g - J @ q, J @ dq, J @ ddq
     rates = [dq, ddq]
-    if structure.coil_lag:
+    if electrical:
+        rates.append(flux_rate)
+    elif structure.coil_lag:
         rates.append((sel(U, slice(0, n)) - coil) / tau)
     measured = raw
     if structure.sensor_filter:
@@ -122,13 +148,17 @@ def analog_car(structure: LoopStructure, loop, body: VehicleBody) -> AnalogCar:
         rates.append(w_s * (raw - sensors))
         measured = sensors
     xdot = np.vstack(rates)
-    out = np.vstack([g - J @ q, coil, sc])
-    names = (body.dof_names + tuple(f"d{d}" for d in body.dof_names) + tuple(f"coil_{i + 1}" for i in range(nc))
+    if electrical:
+        out = np.vstack([g - J @ q, current, r_turn * current + l_turn * flux_rate, b_turn * flux, flux_rate])
+    else:
+        out = np.vstack([g - J @ q, coil, sc])
+    state = "flux" if electrical else "coil"
+    names = (body.dof_names + tuple(f"d{d}" for d in body.dof_names) + tuple(f"{state}_{i + 1}" for i in range(nc))
              + tuple(f"{s}_sensor_{i + 1}" for i in range(ns // 3) for s in ("gap", "velocity", "acceleration")))
     return AnalogCar(xdot[:, X], xdot[:, U], xdot[:, Wi], xdot[:, F], measured[:, X], measured[:, U], measured[:, Wi], measured[:, F],
                      out[:, X], out[:, U], out[:, Wi], J, np.asarray(body.magnets, dtype=float), structure.coil_lag, names,
                      np.array([m.gap for m in body.layout.magnets], dtype=float), np.asarray(body.current_shares, dtype=float),
-                     body.layout.n_lifting)
+                     body.layout.n_lifting, electrical)
 
 
 @dataclass(frozen=True)
@@ -167,16 +197,18 @@ class SampledCar:
         return E
 
 
-def sampled_car(structure: LoopStructure, loop, body: VehicleBody, sample_rate_hz: float, computation_delay: int) -> SampledCar:
+def sampled_car(structure: LoopStructure, loop, body: VehicleBody, sample_rate_hz: float, computation_delay: int,
+                coil=None) -> SampledCar:
     """The car of :func:`analog_car` sampled at ``sample_rate_hz``; the transport delay ``loop[2]`` split as
-    :func:`~maglev_opt.model.sampled.sampled_loop` splits it (whole samples plus a fraction)."""
+    :func:`~maglev_opt.model.sampled.sampled_loop` splits it (whole samples plus a fraction). ``coil``: a
+    normal-conducting magnet's (:func:`analog_car`)."""
     T = 1.0 / sample_rate_hz
     delay = float(loop[2]) if structure.pade_order else 0.0
     whole = int(math.floor(delay / T + 1e-12))
     split = delay - whole * T
     if split < 1e-12 * T:
         split = 0.0
-    return SampledCar(analog_car(structure, loop, body), T, computation_delay + whole, split)
+    return SampledCar(analog_car(structure, loop, body, coil), T, computation_delay + whole, split)
 
 
 @dataclass(frozen=True)
@@ -189,16 +221,18 @@ class SampledCarResponse:
     t: np.ndarray
     x: np.ndarray  # analog state at t_k
     gap_error: np.ndarray  # at t_k (right-continuous input)
-    coil: np.ndarray  # the coil's ampere-turns at t_k
-    sc: np.ndarray  # the superconducting ampere-turns applied at t_k^-
-    coil_command: np.ndarray  # computed at t_k (after the law's saturation)
-    sc_command: np.ndarray
+    coil: np.ndarray  # the coil's ampere-turns at t_k (a normal-conducting magnet's current swing)
+    sc: np.ndarray  # the superconducting ampere-turns applied at t_k^- (a normal-conducting magnet's voltage)
+    coil_command: np.ndarray  # computed at t_k (after the law's saturation): the law's first command (a chopper's held one)
+    sc_command: np.ndarray  # the law's second command
     peak_gap_error: np.ndarray  # (n,) over the samples and the breakpoints
     peak_coil: np.ndarray  # (n,)
     nonlinear: bool
     nominal_gap: np.ndarray | None = None  # (n,) each module's z0 (nonlinear runs)
     contact_time: float | None = None  # nonlinear: a module's gap fell to CONTACT x nominal (the run stops there)
     failed_module: int | None = None
+    # every output block's peak (n,) over the samples and the breakpoints, by AnalogCar.output_names
+    peaks: dict = field(default_factory=dict)
 
     def sc_ramp_rate(self, period: float) -> np.ndarray:
         """(n,) each module's largest |increment of the held superconducting command| over one period, / period."""
@@ -290,7 +324,8 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
         A piecewise-linear :class:`~maglev_opt.analysis.responses.Scenario` with inputs (Fz, Fy, g1..gn), or a
         :class:`~maglev_opt.vehicle.GuidewaySteps`.
     plant
-        The operating point: the nonlinear magnets K_m I^2 / gap^2 (each module 1/n of it); ``None``: linearized.
+        The operating point: the nonlinear magnets K_m I^2 / gap^2 (each module 1/n of it); ``None``: linearized (a
+        normal-conducting magnet's car is linearized only: its circuit's nonlinear form is the vehicle stage's).
     substeps
         Nonlinear only: sub-pieces of every piece for the force correction's trapezoidal rule (second order: on the
         closed form's saturating passing step at 4 kHz, 8 sub-pieces are within 7e-6 of DOP853 at rtol 1e-12, relative
@@ -303,22 +338,27 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
     segments = input_segments(scenario, n)
     horizon = segments[-1][1] if horizon is None else horizon
     N = int(math.floor(horizon / T + 1e-9))
+    if plant is not None and car.normal_conducting:
+        raise ValueError("the sampled car's nonlinear magnets are the hybrid's: a normal-conducting car flies linearized")
     magnets = _Magnets(car, plant) if plant is not None else None
     x = np.zeros(car.n_states)
     zero_f = np.zeros(n)
-    buffer = [np.zeros(2 * n) for _ in range(lag + 1)]  # buffer[i] = c_{k-1-i}
+    nu = car.B_u.shape[1]  # the held commands: coil and superconducting (2 n), or each chopper's (n)
+    buffer = [np.zeros(nu) for _ in range(lag + 1)]  # buffer[i] = c_{k-1-i}
     ts = T * np.arange(N + 1)
     xs, gaps, coils, scs = np.empty((N + 1, car.n_states)), np.empty((N + 1, n)), np.empty((N + 1, n)), np.empty((N + 1, n))
     ccmd, scmd = np.empty((N + 1, n)), np.empty((N + 1, n))
-    peak_gap, peak_coil = np.zeros(n), np.zeros(n)
+    peak = np.zeros(car.Co.shape[0])
     state = np.zeros(controller_states)
     contact = failed = None
 
     def observe(x, u, w):
         y = car.Co @ x + car.Do_u @ u + car.Do_w @ w
-        np.maximum(peak_gap, np.abs(y[:n]), out=peak_gap)
-        np.maximum(peak_coil, np.abs(y[n:2 * n]), out=peak_coil)
+        np.maximum(peak, np.abs(y), out=peak)
         return y
+
+    def peaks():
+        return {name: peak[i * n:(i + 1) * n].copy() for i, name in enumerate(car.output_names)}
 
     for k in range(N + 1):
         t = ts[k]
@@ -327,15 +367,17 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
         f_left = magnets.correction(x, held, w_left) if magnets is not None else zero_f
         meas = car.Cm @ x + car.Dm_u @ held + car.Dm_w @ w_left + car.Dm_f @ f_left
         y = observe(x, held, _input_right(segments, t)[0])
-        xs[k], gaps[k], coils[k], scs[k] = x, y[:n], y[n:2 * n], y[2 * n:]
-        state_next, coil_c, sc_c = step(state, meas[0::3], meas[1::3], meas[2::3])
-        c = np.concatenate([np.asarray(coil_c, dtype=float), np.asarray(sc_c, dtype=float)])
-        ccmd[k], scmd[k] = c[:n], c[n:]
+        xs[k], gaps[k], coils[k], scs[k] = x, y[:n], y[n:2 * n], y[2 * n:3 * n]
+        state_next, first, second = step(state, meas[0::3], meas[1::3], meas[2::3])
+        ccmd[k], scmd[k] = first, second
+        c = np.concatenate([np.asarray(first, dtype=float), np.asarray(second, dtype=float)])[:nu]
         if k == N:
             break
         late = c if lag == 0 else buffer[lag - 1]
         for a, b, w0, s, is_late in _pieces(segments, t, t + T, t + sc.split if sc.split > 0 else None):
             u = late if is_late else held
+            if car.normal_conducting:  # the voltage and the current's rate jump with the held command: their right limit
+                observe(x, u, w0)
             if magnets is None:
                 x = sc.propagator(b - a) @ np.concatenate([x, u, w0, zero_f, s, zero_f])
             else:
@@ -347,12 +389,14 @@ def simulate_sampled_car(sc: SampledCar, step, scenario, *, controller_states: i
             observe(x, u, _input_right(segments, b)[0])  # the right limit: a step arriving at b is under the module
         if contact is not None:
             end = k + 1
+            p = peaks()
             return SampledCarResponse(scenario.name, ts[:end], xs[:end], gaps[:end], coils[:end], scs[:end], ccmd[:end], scmd[:end],
-                                      peak_gap, peak_coil, True, magnets.z0, contact, failed)
+                                      p["gap_error"], p["coil"], True, magnets.z0, contact, failed, p)
         buffer = [c] + buffer[:-1]
         state = np.asarray(state_next, dtype=float)
-    return SampledCarResponse(scenario.name, ts, xs, gaps, coils, scs, ccmd, scmd, peak_gap, peak_coil, magnets is not None,
-                              None if magnets is None else magnets.z0)
+    p = peaks()
+    return SampledCarResponse(scenario.name, ts, xs, gaps, coils, scs, ccmd, scmd, p["gap_error"], p["coil"], magnets is not None,
+                              None if magnets is None else magnets.z0, peaks=p)
 
 
 def _magnet_piece(sc: SampledCar, magnets: _Magnets, x: np.ndarray, u: np.ndarray, w0: np.ndarray, s: np.ndarray, length: float,

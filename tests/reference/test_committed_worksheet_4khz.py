@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from problems import ROOT
+from problems import ROOT, assert_committed_sampled_limits
 
 OUT = ROOT / "results" / "worksheet_4khz"
 
@@ -68,20 +68,8 @@ def test_discrete_eigenvalues_are_those_of_the_committed_closed_loop_matrices(co
 @pytest.mark.slow
 def test_sampled_limits_recomputed_from_the_committed_gains(committed):
     """The exported gains of every channel on its sampled loop, every model of the set: the committed limits."""
-    from maglev_opt.design.digital_controller import digital_loop
-    from maglev_opt.problem import load_problem
-    from maglev_opt.vehicle import channel_set
-
     summary, _ = committed
-    problem = load_problem(OUT / "problem.toml")
-    ex = summary["export"]
-    for ch, gains in zip(channel_set(problem).channels, ex["gains"]):
-        rows = digital_loop(problem, gains, ex["sample_rate_hz"], channel=ch).limits
-        stored = ex["channels"][ch.name]["limits"]
-        assert [r["name"] for r in rows] == [r["name"] for r in stored]
-        for fresh, ref in zip(rows, stored):
-            assert fresh["satisfied"] == ref["satisfied"]
-            assert math.isclose(fresh["value"], ref["value"], rel_tol=1e-9, abs_tol=1e-15), (ch.name, fresh["name"])
+    assert_committed_sampled_limits(OUT, summary)
 
 
 def test_report_export_section_prints_the_summary_numbers(committed):

@@ -1,0 +1,192 @@
+"""The digital controller of a normal-conducting magnet (issue #32): its sampled loop, its chopper law (saturation and
+anti-windup), its C and the proofs, each held to something independent: the circuit written here in the current form and
+discretized by scipy, the continuous loop's poles, the circuit's own equation, and fixed points worked out by hand."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+
+import numpy as np
+import pytest
+import scipy.linalg
+from test_normal_conducting import URBAN_MODULE, urban
+
+from maglev_opt.design.analytic import closed_form_of
+from maglev_opt.design.digital import digital_law
+from maglev_opt.jobs.designs import resolve_design
+from maglev_opt.jobs.export import export_study
+from maglev_opt.model.loop_model import loop_model
+from maglev_opt.model.sampled import ChopperLaw, ControlLaw, chopper_law, sampled_loop
+
+#: The urban module on a voltage-driven chopper (no inner current loop): the coil's own L/R = 1.5 ohm / 4 mH = 375 rad/s
+#: is its current's bandwidth, so the loop is posed at 8 Hz.
+VOLTAGE_DRIVE = (URBAN_MODULE.replace('current_loop_bandwidth = "200 Hz"', 'current_loop = false\ninductance = "4 mH"')
+                 .replace('bandwidth = "15 Hz"', 'bandwidth = "8 Hz"'))
+SAMPLED = '\n[controller]\nsample_rate = "4 kHz"\n'
+
+
+def _gains(problem):
+    model = loop_model(problem)
+    return list(closed_form_of(model, problem.spec.damping, problem.spec.bandwidth).gains.vector)
+
+
+# ------------------------------------------------------------------------------------------------ the sampled loop
+@pytest.mark.parametrize("drive", ["current loop", "voltage drive"])
+def test_the_sampled_loop_is_the_circuit_in_current_form_discretized_by_scipy(tmp_path, drive):
+    """The closed loop's eigenvalues equal those of the loop built here: the magnet's current (not the flux) as the state,
+    I' = wc (Ic - I) - (Kz / KIc) v (a voltage drive: L0 I' = V - R I - L0 (I0 / z0) v), first-order sensors, scipy's
+    expm for the zero-order hold, one sample of computation delay, the PI by its coefficients. To 1e-10."""
+    problem = urban(tmp_path, 'loop.delay="0 s"', text=VOLTAGE_DRIVE if drive == "voltage drive" else URBAN_MODULE)
+    model = loop_model(problem)
+    gains = _gains(problem)
+    loop = sampled_loop(model, 4000.0, 1)
+    law = digital_law(problem, gains, loop.period, None)
+    p, coil = model.plant, model.coil
+    m, Kz, KIc = p.mass, p.stiffness, p.current_gain
+    wc, r, ws = coil.current_bandwidth, coil.resistance / coil.turns, model.loop_parameters[1]
+    c = Kz / KIc
+    # states (x, v, I, gap sensor, velocity sensor, acceleration sensor); input the chopper's command
+    a_row = np.array([Kz, 0.0, KIc, 0, 0, 0]) / m
+    A = np.zeros((6, 6))
+    A[0, 1] = 1.0
+    A[1] = a_row
+    A[2, 2], A[2, 1] = -wc, -c
+    raw = np.vstack([[-1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], a_row])
+    A[3:] = ws * raw
+    A[3:, 3:] -= ws * np.eye(3)
+    B = np.zeros((6, 1))
+    B[2, 0] = wc if coil.current_loop else 1.0 / coil.inductance * coil.turns  # ampere-turns per second per volt: N / L0
+    n = 6
+    M = scipy.linalg.expm(np.block([[A, B], [np.zeros((1, n + 1))]]) * loop.period)
+    Phi, Gam = M[:n, :n], M[:n, n:]
+    # the law: e = gap - Kv v - Ka a (sensors); command Ic = Kf (1 + fb) e + Kf x3, held one sample later (times R on a
+    # voltage drive)
+    k = 1.0 if coil.current_loop else r
+    Ka, Kv, _, Kf = gains
+    e_row = np.concatenate([[0, 0, 0], [1.0, -Kv, -Ka]])
+    big = np.zeros((n + 2, n + 2))  # (analog, x3, command held next)
+    big[:n, :n], big[:n, n + 1:] = Phi, Gam
+    big[n, :n], big[n, n] = law.increment * e_row, 1.0
+    big[n + 1, :n], big[n + 1, n] = k * Kf * (1 + law.feedthrough) * e_row, k * Kf
+    # the tool's buffer also keeps the command held before the last (read by a sensor with a direct term, which these
+    # have not): one more eigenvalue, at 0
+    want = np.sort_complex(np.append(np.linalg.eigvals(big), 0.0))
+    got = np.sort_complex(loop.closed_loop(law).poles)
+    assert np.max(np.abs(got - want)) <= 1e-10
+
+
+def test_the_sampled_loop_tends_to_the_continuous_loop_as_the_rate_grows(tmp_path):
+    """Without a sensor lag or a delay and with no computation delay, the sampled loop's slowest decay, log|z| / T, is the
+    continuous loop's spectral abscissa to O(T): within 1e-3 of it at 100 kHz and 10 times closer than at 10 kHz."""
+    problem = urban(tmp_path, 'loop.delay="0 s"', 'loop.sensor_bandwidth="0 Hz"')
+    model = loop_model(problem)
+    gains = _gains(problem)
+    abscissa = model.closed_loop(gains).spectral_abscissa
+    errors = []
+    for fs in (1e4, 1e5):
+        loop = sampled_loop(model, fs, 0)
+        rho = np.max(np.abs(loop.closed_loop(digital_law(problem, gains, loop.period, None)).poles))
+        errors.append(abs(math.log(rho) * fs - abscissa) / abs(abscissa))
+    assert errors[1] <= 1e-3 and errors[1] <= errors[0] / 9
+
+
+def test_a_volt_on_the_voltage_drive_is_the_circuits_current_rate(tmp_path):
+    """The analog side of a voltage-driven chopper takes volts: at rest one volt drives the current at N / L0 ampere-turns
+    per second (L0 dI/dt = V), and the voltage output is that volt."""
+    problem = urban(tmp_path, text=VOLTAGE_DRIVE)
+    model = loop_model(problem)
+    loop = sampled_loop(model, 4000.0, 1)
+    names = loop.output_names
+    rate = loop.Do[names.index("current_rate"), 0]
+    assert rate == pytest.approx(model.coil.turns / model.coil.inductance, rel=1e-12)
+    assert loop.Do[names.index("voltage"), 0] == pytest.approx(1.0, rel=1e-12)
+    assert loop.B[2, 0] == pytest.approx(model.coil.turns / model.coil.inductance, rel=1e-12)  # the flux state's rate
+
+
+# ------------------------------------------------------------------------------------------------ the chopper's law
+def _law(chopper: ChopperLaw, anti_windup=True) -> ControlLaw:
+    return ControlLaw(1e-4, 2e-2, 50.0, 1e4, 0.0125, 0.00625, math.inf, anti_windup, chopper)
+
+
+def test_where_nothing_saturates_the_law_is_the_linear_law_bit_for_bit():
+    """The saturation excess is an exact zero inside the ranges, so the saturating law's integrator and command are the
+    unsaturated law's, bit for bit (the anti-windup does not touch the linear loop)."""
+    rng = np.random.default_rng(3)
+    for loop_kind in (True, False):
+        law = _law(ChopperLaw(0.005, loop_kind, -7640.0, 10360.0, -338.2, 261.8))
+        for _ in range(200):
+            x3, y = rng.normal(scale=1e-3), rng.normal(scale=(1e-3, 1e-2, 1e-1))
+            assert law.step(x3, y) == law.linear().step(x3, y)
+
+
+@pytest.mark.parametrize("loop_kind", [True, False])
+def test_a_saturated_chopper_holds_its_range_and_the_integrator_settles_where_the_command_is_the_limit(loop_kind):
+    """A constant error far beyond the range: every held command is within its range exactly; with back-calculation
+    x3 settles where Kf x3 is the current the held command stands for (the fixed point of x3 + inc e_hat, worked by hand:
+    the upper current limit, or V_max / R on a voltage drive whose voltage binds first); without it, it grows as inc e k."""
+    # the voltage range (R times 500 A-turn) binds before the current range on the voltage drive
+    chopper = ChopperLaw(0.01, loop_kind, -1000.0, 1000.0, -5.0, 5.0)
+    law, plain = _law(chopper), _law(chopper, anti_windup=False)
+    y = (0.05, 0.0, 0.0)  # e = 5 cm
+    x3 = x3_plain = 0.0
+    for _ in range(20000):
+        x3, held, second = law.step(x3, y)  # current loop: (current command, integral); voltage drive: (voltage, current)
+        x3_plain, *_ = plain.step(x3_plain, y)
+        current = held if loop_kind else second
+        assert chopper.current_low <= current <= chopper.current_high
+        assert loop_kind or chopper.voltage_low <= held <= chopper.voltage_high
+    settled = (chopper.current_high if loop_kind else chopper.voltage_high / chopper.resistance) / law.Kf
+    assert x3 == pytest.approx(settled, rel=1e-9)
+    assert x3_plain == pytest.approx(20000 * law.increment * 0.05, rel=1e-9)
+    assert held == (chopper.current_high if loop_kind else chopper.voltage_high)
+
+
+def test_the_chopper_of_a_coil_is_its_range_in_deviations(tmp_path):
+    """The law's ranges are the coil's whole current in [0, I_max] and the chopper's voltage in [-V_max, V_max], as
+    deviations from the operating point (I0, R I0)."""
+    problem = urban(tmp_path)
+    coil = loop_model(problem).coil
+    ch = chopper_law(coil)
+    N, I0, R = coil.turns, coil.bias_current, coil.resistance
+    assert (ch.current_low, ch.current_high) == pytest.approx((-N * I0, N * (coil.current_limit - I0)), rel=1e-15)
+    assert (ch.voltage_low, ch.voltage_high) == pytest.approx((-coil.voltage_limit - R * I0, coil.voltage_limit - R * I0), rel=1e-15)
+    assert ch.resistance == pytest.approx(R / N, rel=1e-15) and ch.current_loop
+
+
+# ------------------------------------------------------------------------------------------------ the export, end to end
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler 'cc' on PATH")
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize("drive", ["current loop", "voltage drive"])
+def test_the_export_of_a_normal_conducting_module_is_proven_equal_to_its_law(tmp_path, drive):
+    """The module's export: the C's double build is the Python law at every sample of every scenario (0), the float build
+    the float32 law (and within its bound of the double loop), the Cortex-M4F build word for word where QEMU is installed;
+    the sampled limits are the magnet's own, and the C's README names the chopper's command."""
+    # the current loop's closed form, discretized, is stable at every model of the set with a 0.25 ms delay (not at 0.5 ms)
+    overrides = () if drive == "voltage drive" else ('loop.delay="0.25 ms"',)
+    problem = urban(tmp_path, *overrides, text=(VOLTAGE_DRIVE if drive == "voltage drive" else URBAN_MODULE) + SAMPLED)
+    controller = resolve_design(problem, "analytic")
+    result = export_study(problem, controller, tmp_path / "export", sweep=False, retune="never", car=False)
+    host = result.host
+    assert host["status"] == "passed" and host["max_relative_error"] == 0.0
+    assert all(row["float_vs_python_float32"] == 0.0 for row in host["scenarios"].values())
+    assert result.target["status"] in ("passed", "skipped")
+    if result.target["status"] == "passed":
+        assert result.target["max_ulp"] == 0
+    assert result.limits[0]["key"]["kind"] == "spectral_radius" and result.limits[0]["satisfied"]
+    kinds = {row["key"]["kind"] for row in result.limits}
+    assert {"current_swing", "voltage", "flux_density", "current_rate"} <= kinds and "coil_current" not in kinds
+    readme = (tmp_path / "export" / "README.md").read_text()
+    assert ("voltage_command" not in readme) and (("*voltage" in readme) == (drive == "voltage drive"))
+    assert result.law["chopper"]["current_loop"] == (drive == "current loop")
+
+
+def test_the_saturation_count_reads_the_chopper_range():
+    """ChopperLaw.saturated: the current command at either end of its range, and on a voltage drive the voltage too."""
+    ch = ChopperLaw(0.01, False, -1000.0, 1000.0, -5.0, 5.0)
+    assert list(ch.saturated([5.0, 1.0, -5.0], [500.0, 100.0, -500.0])) == [True, False, True]
+    assert list(dataclasses.replace(ch, current_loop=True).saturated([1000.0, 999.0, -1000.0], [0, 0, 0])) == [True, False, True]
