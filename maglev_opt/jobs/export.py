@@ -53,8 +53,8 @@ EXPORT_UNITS = {
     "gains": {"Ka": "s^2", "Kv": "s", "Ki": "1/s", "Kf": "A/m"}, "sample_rate_hz": "Hz", "period": "s",
     "continuous": ROBUSTNESS_UNITS, "discrete": ROBUSTNESS_UNITS, "discretizations": ROBUSTNESS_UNITS,
     "eigenvalues": "1 (z-plane)", "spectral_radius": "1",
-    "scenarios": {"peak_gap_error": "m", "peak_coil_command": "A (a voltage-driven chopper's: V)", "peak_coil_current": "A",
-                  "peak_sc_current": "A", "peak_coil_command_linear": "A (a voltage-driven chopper's: V)", "peak_coil_current_linear": "A",
+    "scenarios": {"peak_gap_error": "m", "peak_coil_command": "A", "peak_coil_current": "A",
+                  "peak_sc_current": "A", "peak_coil_command_linear": "A", "peak_coil_current_linear": "A",
                   "peak_current_command": "A", "peak_voltage": "V", "peak_voltage_linear": "V", "peak_flux_density": "T",
                   "peak_flux_density_linear": "T", "peak_current_rate": "A/s", "peak_current_rate_linear": "A/s"},
     "limits": "each row's own unit", "designs": "gains as gains; limits in each row's own unit",
@@ -73,10 +73,22 @@ EXPORT_UNITS = {
             "chopper": {"resistance": "V/A (R / N, per ampere-turn)", "current_low": "A", "current_high": "A", "voltage_low": "V",
                         "voltage_high": "V"}},
     "analog": "SI of the analog states (m, m/s, A, m/s^2) and commands (A)", "closed_loop": "SI, per sample",
-    "car": "its own map: car.units", "diagnostics": {"peak_gap_error": "m", "peak_coil_command": "A (a voltage-driven chopper's: V)",
-                                                         "peak_coil_command_unsaturated": "A (a voltage-driven chopper's: V)",
+    "car": "its own map: car.units", "diagnostics": {"peak_gap_error": "m", "peak_coil_command": "A",
+                                                         "peak_coil_command_unsaturated": "A",
                                                          "peak_channel_sc_current": "A", "peak_channel_voltage": "V"},
 }
+
+
+def export_units(law: dict) -> dict:
+    """:data:`EXPORT_UNITS` for an exported law (``ExportResult.law``): the first command's peaks are volts on a
+    voltage-driven chopper (its held command is the voltage), ampere-turns otherwise."""
+    if (law.get("chopper") or {}).get("current_loop") is not False:
+        return EXPORT_UNITS
+    units = {k: dict(v) if isinstance(v, dict) else v for k, v in EXPORT_UNITS.items()}
+    for block, keys in (("scenarios", ("peak_coil_command", "peak_coil_command_linear")),
+                        ("diagnostics", ("peak_coil_command", "peak_coil_command_unsaturated"))):
+        units[block].update(dict.fromkeys(keys, "V"))
+    return units
 
 
 @dataclass
@@ -145,7 +157,7 @@ class ExportResult:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         d["status"] = self.status
         d["stable"] = self.stable
-        d["units"] = EXPORT_UNITS
+        d["units"] = export_units(self.law)
         return d
 
 

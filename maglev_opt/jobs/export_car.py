@@ -35,7 +35,7 @@ CAR_UNITS = {"peak_gap_error": "m", "peak_coil_current": "A", "peak_coil_command
              "small_signal": "1 (relative to the linear car's peak)", "t": "s", "gap_error": "m", "coil_command": "A",
              "sc_current": "A", "peak_current_swing_unsaturated": "A", "peak_voltage_unsaturated": "V",
              "peak_flux_density_unsaturated": "T", "peak_current_rate_unsaturated": "A/s",
-             "peak_chopper_command": "A (a voltage-driven chopper's: V)"}
+             "peak_chopper_command": "A"}  # a voltage-driven chopper's: V (car_study sets it)
 
 
 class FlownCar(NamedTuple):
@@ -155,7 +155,7 @@ def car_study(problem: Problem, law: VehicleLaw, *, nonlinear: bool = True) -> t
                   "on the car's passing step, host.car)",
            "delay_model": CAR_DELAY_MODEL, "period": car.period, "hold_lag_samples": car.hold_lag, "delay_split": car.split,
            "peaks_at": "the samples and every breakpoint inside a period (a step's arrival, the delay's split)",
-           "scenarios": {}, "units": CAR_UNITS}
+           "scenarios": {}, "units": dict(CAR_UNITS, peak_chopper_command=law.command_units[0])}
     step = scenarios["step_passing"]
     out["step_passing"] = {"arrival_times": [float(t) for t in step.arrival], "speed": problem.section("ride").speed,
                            "height_along_axis": float(step.heights[0]),

@@ -271,6 +271,11 @@ class ControlLaw:
         chopper's (:attr:`ChopperLaw.command_limit`)."""
         return self.coil_limit if self.chopper is None else self.chopper.command_limit
 
+    @property
+    def command_units(self) -> tuple[str, str]:
+        """SI units of the two commands: ampere-turns, but a voltage-driven chopper's held command is its voltage."""
+        return ("V", "A") if self.chopper is not None and not self.chopper.current_loop else ("A", "A")
+
     def saturated(self, first, second) -> np.ndarray:
         """Where the law's saturation acted, from its two commands (arrays of one shape): the coil command at +-coil_limit,
         or a chopper's current command or voltage at a bound of its range (:meth:`ChopperLaw.saturated`)."""
@@ -363,6 +368,7 @@ class VehicleLaw:
 
     command_names = ControlLaw.command_names
     command_limit = ControlLaw.command_limit
+    command_units = ControlLaw.command_units
     saturated = ControlLaw.saturated
 
     @property
