@@ -69,7 +69,7 @@ _KIND_LABELS = {
     "gap_error": "peak gap error", "coil_current": "peak coil current", "sc_ramp_rate": "peak superconductor ramp rate",
     "coil_current_unsaturated": "peak coil current (unsaturated law)",
     # A normal-conducting magnet's limits, each on the swing from the operating point (bound: the headroom left there).
-    "current_swing": "peak current swing (I_max - I0)", "voltage": "peak chopper voltage swing (V_max - R I0)",
+    "current_swing": "peak current swing (0 <= I <= I_max)", "voltage": "peak chopper voltage swing (V_max - R I0)",
     "flux_density": "peak flux density swing (B_sat - B0)", "current_rate": "peak current rate (V_max - R I_max) / L(z_min)",
     "Ms": "Ms", "phase_margin": "phase margin", "delay_margin": "delay margin", "gain_margin_upper": "upper gain margin",
     "gain_margin_lower": "lower gain margin", "damping": "closed-loop damping", "decay_rate": "decay rate",

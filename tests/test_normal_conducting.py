@@ -197,7 +197,8 @@ def test_the_limits_are_the_magnets_own_and_their_bounds_the_headroom(tmp_path):
     assert not kinds & {"coil_current", "sc_ramp_rate"}  # no control coil, no superconductor
     bound = {i.key.kind: i.bound for i in spec.items if i.key.scenario == "gust"}
     N, I0 = coil.turns, coil.bias_current
-    assert bound["current_swing"] == pytest.approx(N * (60.0 - I0), rel=1e-15)
+    # the tighter side of 0 <= I <= I_max: here the zero current (I0 = 25.5 A of 60 A)
+    assert I0 < 60.0 - I0 and bound["current_swing"] == pytest.approx(N * I0, rel=1e-15)
     assert bound["voltage"] == pytest.approx(300.0 - 1.5 * I0, rel=1e-15)
     assert bound["flux_density"] == pytest.approx(1.5 - MU0 * N * I0 / (2 * 0.008), rel=1e-12)
     smallest = 0.008 - 3e-3  # the largest gap limit (the step's)

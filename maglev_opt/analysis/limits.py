@@ -118,7 +118,9 @@ def magnet_limits(problem) -> tuple[tuple[str, float, str], ...]:
     and its superconductor's ramp rate. A normal-conducting magnet's, each on the deviation from the operating point
     (the peaks are of |deviation|, so each bound is the headroom on the tighter side):
 
-    - the whole current |I0 + dI| <= I_max: dI within N (I_max - I0) ampere-turns;
+    - the whole current 0 <= I0 + dI <= I_max (the chopper drives the current one way; below zero the force would
+      grow again, not fall): dI within N min(I0, I_max - I0) ampere-turns, the tighter of the two sides (the flux
+      density's lower side, B >= 0, is the current's);
     - the chopper's voltage |R I0 + dV| <= V_max: dV within V_max - R I0;
     - the flux density B0 + dB <= B_sat: dB within B_sat - B0;
     - the current's rate the voltage drives, (dV - R dI) / L0, within N (V_max - R I_max) / L(z_min): the rate the
@@ -134,7 +136,8 @@ def magnet_limits(problem) -> tuple[tuple[str, float, str], ...]:
     coil = normal_conducting_coil(problem.section("magnet"), problem.plant)
     smallest = coil.nominal_gap - max(lim.gust_gap, lim.descent_gap, lim.step_gap, lim.combined_gap)
     rate = coil.turns * (coil.voltage_limit - coil.resistance * coil.current_limit) / coil.inductance_at(max(smallest, 1e-3 * coil.nominal_gap))
-    return (("current_swing", coil.turns * (coil.current_limit - coil.bias_current), "A"),
+    headroom = min(coil.bias_current, coil.current_limit - coil.bias_current)
+    return (("current_swing", coil.turns * headroom, "A"),
             ("voltage", coil.voltage_limit - coil.bias_voltage, "V"),
             ("flux_density", coil.saturation_flux_density - coil.bias_flux_density, "T"),
             ("current_rate", rate, "A/s"))

@@ -195,7 +195,8 @@ class ChopperLaw:
 
     @property
     def command_limit(self) -> float:
-        """The held command's headroom on the tighter side: N (I_max - I0) of the current, or V_max - R I0."""
+        """The held command's headroom on the tighter side: N min(I0, I_max - I0) of the current, or V_max - R I0 (and R
+        times the current's on a voltage drive)."""
         return (min(-self.current_low, self.current_high) if self.current_loop
                 else min(-self.voltage_low, self.voltage_high, self.resistance * -self.current_low, self.resistance * self.current_high))
 

@@ -53,7 +53,7 @@ def test_the_magnets_own_limits_are_read_at_every_magnet_and_the_report_names_th
     assert all(c["satisfied"] for c in car)
     binding = [c for c in summary["tune"]["constraints"] if c.get("active")]
     assert any(c["key"]["kind"] == "current_rate" for c in binding)
-    for label in ("peak chopper voltage swing (V_max - R I0)", "peak current swing (I_max - I0)", "peak current rate"):
+    for label in ("peak chopper voltage swing (V_max - R I0)", "peak current swing (0 <= I <= I_max)", "peak current rate"):
         assert label in html
     assert "control coil" not in html and "superconduct" not in html.lower()
 
