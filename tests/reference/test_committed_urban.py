@@ -10,6 +10,8 @@ the digital controller: the chopper's law, its C proven equal to it, its eigenva
 
 from __future__ import annotations
 
+from html import escape
+
 import pytest
 
 from problems import ROOT, assert_committed_poles, assert_committed_sampled_limits, committed_car, committed_run
@@ -54,7 +56,7 @@ def test_the_magnets_own_limits_are_read_at_every_magnet_and_the_report_names_th
     binding = [c for c in summary["tune"]["constraints"] if c.get("active")]
     assert any(c["key"]["kind"] == "current_rate" for c in binding)
     for label in ("peak chopper voltage swing (V_max - R I0)", "peak current swing (0 <= I <= I_max)", "peak current rate"):
-        assert label in html
+        assert escape(label) in html, label
     assert "control coil" not in html and "superconduct" not in html.lower()
 
 
