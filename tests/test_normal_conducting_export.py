@@ -13,6 +13,8 @@ import pytest
 import scipy.linalg
 from test_normal_conducting import URBAN_MODULE, urban
 
+from maglev_opt.analysis.responses import worksheet_scenarios
+from maglev_opt.analysis.sampled import LinearOutputs, simulate_sampled
 from maglev_opt.design.analytic import closed_form_of
 from maglev_opt.design.digital import digital_law
 from maglev_opt.jobs.designs import resolve_design
@@ -190,3 +192,39 @@ def test_the_saturation_count_reads_the_chopper_range():
     ch = ChopperLaw(0.01, False, -1000.0, 1000.0, -5.0, 5.0)
     assert list(ch.saturated([5.0, 1.0, -5.0], [500.0, 100.0, -500.0])) == [True, False, True]
     assert list(dataclasses.replace(ch, current_loop=True).saturated([1000.0, 999.0, -1000.0], [0, 0, 0])) == [True, False, True]
+
+
+def test_the_voltage_just_after_each_new_command_is_read_exactly(tmp_path):
+    """The voltage and the current's rate jump when the hold takes a new command (the inner loop's L0 wc (Ic - dI)), so the
+    samples at t_k^- do not see their largest values. With a delay of 1.2 samples (the new command at t_k + 0.2 T), the
+    right limit at every period equals the analog side integrated over the split by scipy's expm from the state at the
+    sample, with the early command held, and then read with the late one (1e-12 of the peak); the linear loop's right-limit
+    rows give the same numbers (1e-9); and the voltage's peak there is larger than at the samples."""
+    problem = urban(tmp_path, 'loop.delay="0.3 ms"')
+    model = loop_model(problem)
+    gains = _gains(problem)
+    loop = sampled_loop(model, 4000.0, 1)
+    assert loop.hold_lag == 2 and loop.split == pytest.approx(0.05e-3)
+    law = digital_law(problem, gains, loop.period, None).linear()
+    step = worksheet_scenarios(problem)["step"]
+    r = simulate_sampled(loop, law, step, horizon=0.05)
+    n, nh = loop.n_analog, loop.n_held
+    aug = np.zeros((n + nh + 4, n + nh + 4))
+    aug[:n, :n], aug[:n, n:n + nh + 2], aug[n + nh:n + nh + 2, n + nh + 2:] = loop.A, loop.B, np.eye(2)
+    E = scipy.linalg.expm(aug * loop.split)[:n]
+    lag, c = loop.hold_lag, r.commands
+    brute = []
+    for k in range(len(r.t) - 1):
+        early = c[k - 1 - lag] if k - 1 - lag >= 0 else np.zeros(nh)
+        late = c[k - lag] if k - lag >= 0 else np.zeros(nh)
+        x = E @ np.concatenate([r.analog[k], early, r.inputs[k], r.slopes[k]])
+        brute.append(loop.outputs(x, late, r.inputs[k] + loop.split * r.slopes[k]))
+    brute = np.array(brute)
+    scale = np.max(np.abs(brute), axis=0)
+    assert np.max(np.abs(r.right - brute) / scale) <= 1e-12
+    rows = LinearOutputs(loop, law, right_limits=True).of(step, 0.05)
+    names = loop.output_names
+    assert np.max(np.abs(rows[:-1, len(names):] - r.right) / scale) <= 1e-9
+    v = names.index("voltage")
+    assert np.max(np.abs(r.right[:, v])) > 1.05 * np.max(np.abs(r.y[:, v]))
+    assert r.peak("voltage")[1] == np.max(np.abs(r.right[:, v]))

@@ -40,14 +40,23 @@ class SampledResponse:
     # the second of the law's commands at t_k (the hybrid's superconducting command, a chopper's current command), and
     # the commands are the held ones (the coil and superconducting commands, or the voltage)
     second: np.ndarray | None = None
+    # a normal-conducting magnet's: the outputs just after each period's new command (its voltage and current rate jump
+    # there), (N, outputs); None for the hybrid magnet, whose outputs the samples see
+    right: np.ndarray | None = None
 
     def output(self, name: str) -> np.ndarray:
         return self.y[:, self.names.index(name)]
 
     def peak(self, name: str) -> tuple[float, float]:
-        """(time, |value|) of the largest sample."""
+        """(time, |value|) of the largest sample (or of the largest right limit after a new command, where there are
+        those: its period's start)."""
         series = np.abs(self.output(name))
         k = int(np.argmax(series))
+        if self.right is not None and len(self.right):
+            after = np.abs(self.right[:, self.names.index(name)])
+            j = int(np.argmax(after))
+            if after[j] > series[k]:
+                return float(self.t[j]), float(after[j])
         return float(self.t[k]), float(series[k])
 
 
@@ -98,6 +107,7 @@ def simulate_sampled(loop: SampledLoop, law: ControlLaw, scenario: Scenario, *, 
                            np.empty((N + 1, loop.n_commands)), np.empty((N + 1, *loop.controller_states)), np.empty((N + 1, n)))
     seconds = np.empty((N + 1, loop.n_commands // loop.n_held))
     nh, names = loop.n_held, loop.output_names
+    rights = np.empty((N, loop.n_outputs)) if "voltage" in names else None  # a normal-conducting magnet's jumps
     for k in range(N + 1):
         held = buffer[-1]
         meas, y = loop.measure(x, held, w[k]), loop.outputs(x, held, w[k])
@@ -113,16 +123,19 @@ def simulate_sampled(loop: SampledLoop, law: ControlLaw, scenario: Scenario, *, 
         cs[k], seconds[k] = c, np.ravel(second)
         if k < N:
             late = c if lag == 0 else buffer[lag - 1]
+            if rights is not None:
+                rights[k] = loop.right_limit(x, held, late, w[k], slopes[k])
             try:
                 x = advance(x, held, late, k) if nonlinear else loop.advance(x, held, late, w[k], slopes[k])
             except GapContact as contact:
                 # The magnet touched the rail: a failure as data. The run ends there (the force law is singular at z = 0).
                 end = k + 1
                 return SampledResponse(t[:end], ys[:end], ms[:end], cs[:end], x3s[:end], xs[:end], w[:end], slopes[:k],
-                                       contact_time=float(t[k] + contact.after), names=names, second=seconds[:end])
+                                       contact_time=float(t[k] + contact.after), names=names, second=seconds[:end],
+                                       right=None if rights is None else rights[:end])
             buffer = [c] + buffer[:-1]
             x3 = np.asarray(x3_next, dtype=float)
-    return SampledResponse(t, ys, ms, cs, x3s, xs, w, slopes, names=names, second=seconds)
+    return SampledResponse(t, ys, ms, cs, x3s, xs, w, slopes, names=names, second=seconds, right=rights)
 
 
 class GapContact(Exception):
@@ -270,12 +283,16 @@ class LinearOutputs:
     lost a digit on the lightly damped 1 kHz loop).
     """
 
-    def __init__(self, loop: SampledLoop, law: ControlLaw):
+    def __init__(self, loop: SampledLoop, law: ControlLaw, right_limits: bool = False):
         cl = loop.closed_loop(law)
         E = ramp_step_matrix(loop, law)
         N, m = cl.A.shape[0], 2
         out_rows = np.zeros((cl.C.shape[0], N + 2 * m))
         out_rows[:, :N], out_rows[:, N:N + m] = cl.C, cl.D
+        if right_limits:
+            # the outputs just after each period's new command, beside those at t_k^- (SampledLoop.right_limit_rows):
+            # columns n_outputs.. of every row of ``of``
+            out_rows = np.vstack([out_rows, loop.right_limit_rows(law)])
         rows = np.empty((LINEAR_BLOCK, *out_rows.shape))
         rows[0] = out_rows @ E
         block = E
@@ -286,7 +303,8 @@ class LinearOutputs:
         self.rows = rows.reshape(-1, N + 2 * m)
 
     def of(self, scenario: Scenario, horizon: float | None = None) -> np.ndarray:
-        """(samples, 4) outputs at t_k^- of ``scenario`` from rest, up to ``horizon`` (default: the scenario's)."""
+        """(samples, outputs) at t_k^- of ``scenario`` from rest, up to ``horizon`` (default: the scenario's); built with
+        ``right_limits``, each row then goes on with the outputs just after that period's new command."""
         try:
             samples, resets, first, at_resets = _segment_inputs(scenario, self.period, horizon)
         except TypeError:  # a scenario built with unhashable values (lists): the same, uncached

@@ -104,7 +104,9 @@ def _model_figures(problem: Problem, gains, sample_rate_hz: float, crossover: fl
             out.append((rho, None, None))
             continue
         peaks = {}
-        outputs = LinearOutputs(loop, law)  # built once for the model's scenarios and their sign patterns
+        # built once for the model's scenarios and their sign patterns; a normal-conducting magnet's voltage and current
+        # rate jump with the held command, so their right limits after each new command are read too
+        outputs = LinearOutputs(loop, law, right_limits=model.structure.normal_conducting)
         for name, sc in scenarios.items():
             horizon = None if scenario_horizon is None else min(scenario_horizon, sc.horizon)
             # A scenario's peak is the worst over its sign patterns (the combined scenario's worst signs).
@@ -117,14 +119,19 @@ def _model_figures(problem: Problem, gains, sample_rate_hz: float, crossover: fl
 def _peaks(loop, ys: list[np.ndarray]) -> dict:
     """One scenario's peaks at the samples, the worst of its sign patterns' outputs ``ys``: the gap error and the coil's
     ampere-turns, and the superconducting ramp rate (the held command's increment over one period); a normal-conducting
-    magnet's the current's swing, the chopper's voltage, the flux density and the current's rate."""
+    magnet's the current's swing, the chopper's voltage, the flux density and the current's rate, each at the samples and
+    just after every new command (where the voltage and the current rate jump)."""
     def peak(column):
         return max(float(np.max(np.abs(y[:, column]))) for y in ys)
 
     names = loop.output_names
     if "voltage" in names:
-        return {"peak_gap_error": peak(0), "peak_coil_current_linear": peak(1), "peak_current_swing": peak(1),
-                **{f"peak_{k}": peak(names.index(k)) for k in ("voltage", "flux_density", "current_rate")}}
+        # each output at the samples and just after each new command (LinearOutputs with right_limits: the second block)
+        def both(k):
+            return max(peak(names.index(k)), peak(len(names) + names.index(k)))
+
+        return {"peak_gap_error": both("gap_error"), "peak_coil_current_linear": both("coil_ampere_turns"),
+                "peak_current_swing": both("coil_ampere_turns"), **{f"peak_{k}": both(k) for k in ("voltage", "flux_density", "current_rate")}}
     return {"peak_gap_error": peak(0), "peak_coil_current_linear": peak(1),
             "peak_sc_ramp_rate": max(float(np.max(np.abs(np.diff(y[:, 2])))) for y in ys) / loop.period}
 

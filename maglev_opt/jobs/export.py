@@ -342,7 +342,8 @@ def _all_modules_peaks(digital: DigitalController, scenario) -> dict:
     if law.chopper is None:
         out["peak_channel_sc_current"] = float(np.max(np.abs(run.response.y[:, 2::per])))
     else:
-        out["peak_channel_voltage"] = float(np.max(np.abs(run.response.y[:, run.response.names.index("voltage")::per])))
+        column = run.response.names.index("voltage")  # at the samples and just after every new command
+        out["peak_channel_voltage"] = float(max(np.max(np.abs(run.response.y[:, column::per])), np.max(np.abs(run.response.right[:, column::per]))))
     return out
 
 

@@ -716,6 +716,36 @@ class SampledLoop:
         C_out[:, last] = self.Do[:, :nh]
         return A, Bw, Bs, Be, E_x, E_w, C_out, self.Do[:, nh:]
 
+    def right_limit_rows(self, law: ControlLaw) -> np.ndarray:
+        """The outputs just after the hold takes period k's new command (at t_k + split), as rows on the ramp state
+        z_k = (xi_k, w_k, slope_k) of :func:`~maglev_opt.analysis.sampled.ramp_step_matrix`, of the unsaturated loop.
+
+        An output with a direct term in the held command (a normal-conducting magnet's voltage and current rate) jumps
+        there: its largest value over a period can be this right limit, which the samples at t_k^- do not see.
+        x(t_k + split) = e^{A split} x_k + (the early command, the scenario's value and slope over the split), exactly.
+        """
+        A_cl, Bw_cl, _, _, _, _, _, _ = self._maps(law.linear(), broken=False)
+        n, nh, lag = self.n_analog, self.n_held, self.hold_lag
+        N = A_cl.shape[0]
+        dim = N + 4
+        last = slice(N - nh, N)  # the early command c_{k-1-lag}
+        late = np.zeros((nh, dim))  # the late command c_{k-lag}: computed at t_k (lag 0) or in the buffer
+        if lag == 0:
+            late[:, :N], late[:, N:N + 2] = A_cl[n + 1:n + 1 + nh], Bw_cl[n + 1:n + 1 + nh]
+        else:
+            j = n + 1 + nh * (lag - 1)
+            late[:, j:j + nh] = np.eye(nh)
+        x_s, w_s = np.zeros((n, dim)), np.zeros((2, dim))
+        w_s[:, N:N + 2] = np.eye(2)
+        if self.split > 0:
+            Phi_e, G_e, _ = zoh_input_matrices(self.A, self.B[:, :nh], self.split, 0.0)
+            Gv_e, Gs_e = foh_input_matrices(self.A, self.B[:, nh:], self.split)
+            x_s[:, :n], x_s[:, last], x_s[:, N:N + 2], x_s[:, N + 2:] = Phi_e, G_e, Gv_e, Gs_e
+            w_s[:, N + 2:] = self.split * np.eye(2)
+        else:
+            x_s[:, :n] = np.eye(n)
+        return self.Co @ x_s + self.Do[:, :nh] @ late + self.Do[:, nh:] @ w_s
+
     def state_labels(self) -> tuple[str, ...]:
         names = held_command_names(self.model.structure)
         buffer = tuple(f"{c}[k-{i + 1}]" for i in range(self.hold_lag + 1) for c in names)
@@ -757,6 +787,23 @@ class SampledLoop:
     def advance(self, x: np.ndarray, early: np.ndarray, late: np.ndarray, w: np.ndarray, slope: np.ndarray) -> np.ndarray:
         """The analog state one period later, exactly."""
         return self.Phi @ x + self.Gamma_early @ early + self.Gamma_late @ late + self.Gw_value @ w + self.Gw_slope @ slope
+
+    @cached_property
+    def split_maps(self) -> tuple[np.ndarray, ...] | None:
+        """(e^{A split}, the early command's, the scenario value's and slope's matrices over the split), or None (no split)."""
+        if self.split <= 0:
+            return None
+        nh = self.n_held
+        Phi_e, G_e, _ = zoh_input_matrices(self.A, self.B[:, :nh], self.split, 0.0)
+        return (Phi_e, G_e, *foh_input_matrices(self.A, self.B[:, nh:], self.split))
+
+    def right_limit(self, x: np.ndarray, early: np.ndarray, late: np.ndarray, w: np.ndarray, slope: np.ndarray) -> np.ndarray:
+        """The outputs just after the hold takes the period's new command ``late`` (at t_k + split), exactly."""
+        if self.split_maps is not None:
+            Phi_e, G_e, Gv_e, Gs_e = self.split_maps
+            x = Phi_e @ x + G_e @ early + Gv_e @ w + Gs_e @ slope
+            w = w + self.split * slope
+        return self.outputs(x, late, w)
 
     @staticmethod
     def module_step(step):
@@ -884,6 +931,19 @@ class ChannelLoops:
     def advance(self, x, early, late, w, slope):
         m = self._stacked
         return m["Phi"] @ x + m["Gamma_early"] @ early + m["Gamma_late"] @ late + m["Gw_value"] @ w + m["Gw_slope"] @ slope
+
+    def right_limit(self, x, early, late, w, slope):
+        """Every channel's :meth:`SampledLoop.right_limit`, side by side."""
+        from scipy.linalg import block_diag
+
+        first = self.loops[0]
+        if first.split_maps is not None:
+            Phi_e = block_diag(*[lp.split_maps[0] for lp in self.loops])
+            G_e = block_diag(*[lp.split_maps[1] for lp in self.loops])
+            Gv_e, Gs_e = (np.vstack([lp.split_maps[i] for lp in self.loops]) for i in (2, 3))
+            x = Phi_e @ x + G_e @ early + Gv_e @ w + Gs_e @ slope
+            w = w + first.split * slope
+        return self.outputs(x, late, w)
 
     def module_step(self, step):
         """``step(state, gaps, velocities, accelerations) -> (state_next, coil, sc)`` of all modules as a step
