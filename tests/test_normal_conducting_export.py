@@ -112,37 +112,68 @@ def _law(chopper: ChopperLaw, anti_windup=True) -> ControlLaw:
     return ControlLaw(1e-4, 2e-2, 50.0, 1e4, 0.0125, 0.00625, math.inf, anti_windup, chopper)
 
 
-def test_where_nothing_saturates_the_law_is_the_linear_law_bit_for_bit():
-    """The saturation excess is an exact zero inside the ranges, so the saturating law's integrator and command are the
-    unsaturated law's, bit for bit (the anti-windup does not touch the linear loop)."""
+def test_where_nothing_saturates_the_law_is_the_pi_and_the_saturating_law_is_it_bit_for_bit():
+    """Inside the ranges: the held command is the PI's Kf ((1 + fb) e + x3) (R times it on a voltage drive) and the
+    integrator steps by inc e, written out here (1e-12); the saturating law is the unsaturated one bit for bit (the
+    saturation excess is an exact zero, so the anti-windup does not touch the linear loop)."""
     rng = np.random.default_rng(3)
     for loop_kind in (True, False):
         law = _law(ChopperLaw(0.005, loop_kind, -7640.0, 10360.0, -338.2, 261.8))
+        k = 1.0 if loop_kind else 0.005
         for _ in range(200):
             x3, y = rng.normal(scale=1e-3), rng.normal(scale=(1e-3, 1e-2, 1e-1))
+            e = y[0] - law.Kv * y[1] - law.Ka * y[2]
+            state, held, _ = law.step(x3, y)
+            assert held == pytest.approx(k * law.Kf * ((1 + law.feedthrough) * e + x3), rel=1e-12, abs=1e-12)
+            assert state == pytest.approx(x3 + law.increment * e, rel=1e-12, abs=1e-15)
             assert law.step(x3, y) == law.linear().step(x3, y)
 
 
 @pytest.mark.parametrize("loop_kind", [True, False])
 def test_a_saturated_chopper_holds_its_range_and_the_integrator_settles_where_the_command_is_the_limit(loop_kind):
-    """A constant error far beyond the range: every held command is within its range exactly; with back-calculation
-    x3 settles where Kf x3 is the current the held command stands for (the fixed point of x3 + inc e_hat, worked by hand:
-    the upper current limit, or V_max / R on a voltage drive whose voltage binds first); without it, it grows as inc e k."""
-    # the voltage range (R times 500 A-turn) binds before the current range on the voltage drive
-    chopper = ChopperLaw(0.01, loop_kind, -1000.0, 1000.0, -5.0, 5.0)
+    """A constant error far beyond the range, on the urban module's chopper (R I_max = 90 V well under V_max = 300 V):
+    every held command is within its range exactly, the current command on the current loop, the voltage alone on the
+    voltage drive (which reaches V_max - R I0 = 261.8 V, far beyond R (I_max - I0) = 51.8 V); with back-calculation x3
+    settles where the held command is the PI's own, Kf x3 = the upper current, or (V_max - R I0) / R (the fixed point of
+    x3 + inc e_hat, worked by hand); without it, it grows as inc e k."""
+    chopper = ChopperLaw(0.005, loop_kind, -7640.0, 10360.0, -338.2, 261.8)
     law, plain = _law(chopper), _law(chopper, anti_windup=False)
     y = (0.05, 0.0, 0.0)  # e = 5 cm
     x3 = x3_plain = 0.0
     for _ in range(20000):
-        x3, held, second = law.step(x3, y)  # current loop: (current command, integral); voltage drive: (voltage, current)
+        x3, held, _ = law.step(x3, y)
         x3_plain, *_ = plain.step(x3_plain, y)
-        current = held if loop_kind else second
-        assert chopper.current_low <= current <= chopper.current_high
-        assert loop_kind or chopper.voltage_low <= held <= chopper.voltage_high
+        low, high = (chopper.current_low, chopper.current_high) if loop_kind else (chopper.voltage_low, chopper.voltage_high)
+        assert low <= held <= high
     settled = (chopper.current_high if loop_kind else chopper.voltage_high / chopper.resistance) / law.Kf
     assert x3 == pytest.approx(settled, rel=1e-9)
     assert x3_plain == pytest.approx(20000 * law.increment * 0.05, rel=1e-9)
     assert held == (chopper.current_high if loop_kind else chopper.voltage_high)
+
+
+@pytest.mark.parametrize("loop_kind", [True, False])
+def test_the_modal_chopper_law_back_calculates_through_the_allocation(loop_kind):
+    """Three channels on five magnets (a random orthonormal W), errors large enough to saturate some magnets: each
+    channel's integrator step is inc e_hat with Kf ((1 + fb) e_hat + x3) = (W Ic')_j, Ic' the current each magnet's held
+    command stands for (the held current, or the held voltage over R), written out here (1e-9)."""
+    from maglev_opt.model.sampled import VehicleLaw
+
+    rng = np.random.default_rng(7)
+    W = np.linalg.qr(rng.normal(size=(5, 3)))[0].T
+    chopper = ChopperLaw(0.005, loop_kind, -7640.0, 10360.0, -338.2, 261.8)
+    loops = tuple(ControlLaw(1e-4 * (1 + j), 2e-2, 50.0 + 10 * j, 1e4 * (1 + j), 0.0125, 0.00625) for j in range(3))
+    law = VehicleLaw(loops, W, math.inf, True, chopper)
+    saturated = 0
+    for _ in range(50):
+        state = rng.normal(scale=0.3, size=3)
+        gaps, vel, acc = rng.normal(scale=3.0, size=5), rng.normal(scale=0.1, size=5), rng.normal(scale=1.0, size=5)
+        nxt, held, _ = law.step(state, gaps, vel, acc)
+        achieved = held if loop_kind else held / chopper.resistance
+        saturated += int(np.sum(law.saturated(held, _)))
+        for j, ch in enumerate(loops):
+            e_hat = (nxt[j] - state[j]) / ch.increment
+            assert ch.Kf * ((1 + ch.feedthrough) * e_hat + state[j]) == pytest.approx(W[j] @ achieved, rel=1e-9, abs=1e-9)
+    assert saturated > 0
 
 
 def test_the_chopper_of_a_coil_is_its_range_in_deviations(tmp_path):
@@ -172,7 +203,14 @@ def test_the_export_of_a_normal_conducting_module_is_proven_equal_to_its_law(tmp
     overrides = () if drive == "voltage drive" else ('loop.delay="0.25 ms"',)
     problem = urban(tmp_path, *overrides, text=(VOLTAGE_DRIVE if drive == "voltage drive" else URBAN_MODULE) + SAMPLED)
     controller = resolve_design(problem, "analytic")
-    result = export_study(problem, controller, tmp_path / "export", sweep=False, retune="never", car=False)
+    # the voltage drive's discretized closed form misses Ms (2.14 against 2): the design tuned for sampling is the C
+    retune = "when_needed" if drive == "voltage drive" else "never"
+    result = export_study(problem, controller, tmp_path / "export", sweep=False, retune=retune, car=False)
+    missed = {row["key"]["kind"] for row in result.limits if not row["satisfied"]}
+    if drive == "voltage drive":
+        assert result.status == "ok" and not missed and result.exported == "tuned_for_sampling"
+    else:  # the closed form at 15 Hz loses its margins to the sampling: the verdict says so, the proofs still hold
+        assert result.status == "limits_not_met" and "Ms" in missed
     host = result.host
     assert host["status"] == "passed" and host["max_relative_error"] == 0.0
     assert all(row["float_vs_python_float32"] == 0.0 for row in host["scenarios"].values())
@@ -183,7 +221,8 @@ def test_the_export_of_a_normal_conducting_module_is_proven_equal_to_its_law(tmp
     kinds = {row["key"]["kind"] for row in result.limits}
     assert {"current_swing", "voltage", "flux_density", "current_rate"} <= kinds and "coil_current" not in kinds
     readme = (tmp_path / "export" / "README.md").read_text()
-    assert ("voltage_command" not in readme) and (("*voltage" in readme) == (drive == "voltage drive"))
+    assert ("casadi_real *voltage, casadi_real *current" in readme) == (drive == "voltage drive")
+    assert ("casadi_real *current, casadi_real *integral" in readme) == (drive == "current loop")
     assert result.law["chopper"]["current_loop"] == (drive == "current loop")
 
 

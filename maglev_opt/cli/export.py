@@ -159,7 +159,7 @@ def render(problem, result) -> str:
         second = "peak SC" if chopper is None else _second_key(chopper).replace("_", " ")
         parts.append(table([(n, f"peak gap {show.length(v['peak_gap_error'])}, overshoot {show.length(v['overshoot'])}, "
                                 f"{second} {show.ampere_turns(v['peak_sc_current' if chopper is None else _second_key(chopper)])}, "
-                                f"{command[0]} at or beyond the limit in {v['samples_at_or_beyond_limit']} samples") for n, v in a["runs"].items()],
+                                f"{command[0]} at or beyond its range in {v['samples_at_or_beyond_limit']} samples") for n, v in a["runs"].items()],
                            f"Anti-windup on {a.get('scenario', {}).get('name', 'the step')} (back-calculation), {a['plant']}"))
     h, t = result.host, result.target
     rows = [("host", f"{h.get('status')}: double max relative error {h.get('max_relative_error', math.nan):.3g} (tolerance {h.get('tolerance', math.nan):g}); "

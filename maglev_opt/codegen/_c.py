@@ -111,8 +111,9 @@ def _commands(law: ControlLaw | VehicleLaw) -> dict:
                       "current loop forms and limits its own voltage. The integrator has its anti-windup in the step")
     else:
         saturation = (f"The hold takes `{first}`, the chopper's voltage (volts of deviation from R I0, per magnet): R times the "
-                      f"current command `{second}`, which is held {current}, saturated at [{ch.voltage_low:g}, "
-                      f"{ch.voltage_high:g}] V (the chopper's +-V_max). The integrator has its anti-windup in the step, on the "
+                      f"PI's current command, saturated at [{ch.voltage_low:g}, {ch.voltage_high:g}] V (the chopper's +-V_max) "
+                      f"and nowhere else (the current is the coil's state: its limit is checked, not clipped); `{second}` is "
+                      "the current command the held voltage stands for. The integrator has its anti-windup in the step, on the "
                       "saturated voltage")
     modal = ("the magnets' commands are W^T c, each saturated on its own magnet, and each channel's integrator integrates the "
              "error its saturated magnets act on (back-calculation through the allocation). " + saturation)

@@ -67,7 +67,8 @@ class ModuleRun(NamedTuple):
     gap_error: np.ndarray  # each module's gap error
     coil_command: np.ndarray  # each module's coil command, after saturation (a normal-conducting magnet's voltage)
     # each module's superconducting ampere-turns: the analog side's on the module loop, the law's module commands on
-    # the channel loops (whose analog side is per channel); a normal-conducting magnet's current command
+    # the channel loops (whose analog side is per channel); a normal-conducting magnet's second command (the integrator's
+    # share of its current command, or the current command a voltage drive's voltage stands for)
     sc: np.ndarray
 
 

@@ -50,7 +50,8 @@ def limit_values(problem: Problem, rob: dict, peaks: dict) -> list[tuple]:
         add(LimitKey("gain_margin_upper"), rob["gain_margin_upper"], c.gain_margin_upper, "lower", "1")
         add(LimitKey("gain_margin_lower"), rob["gain_margin_lower"], c.gain_margin_lower, "upper", "1")
     if problem.section("magnet").normal_conducting:
-        # the magnet's own limits (analysis.limits.magnet_limits), on the unsaturated loop: within them nothing saturates
+        # the magnet's own limits (analysis.limits.magnet_limits) on the unsaturated loop: the current the magnet carries
+        # (the law's command, which leads it, may reach its range first: the export's scenarios count those samples)
         for kind, bound, unit in magnet_limits(problem):
             for name, p in peaks.items():
                 add(LimitKey(kind, name), p[f"peak_{kind}"], bound, "upper", unit)

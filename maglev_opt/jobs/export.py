@@ -55,7 +55,7 @@ EXPORT_UNITS = {
     "eigenvalues": "1 (z-plane)", "spectral_radius": "1",
     "scenarios": {"peak_gap_error": "m", "peak_coil_command": "A", "peak_coil_current": "A",
                   "peak_sc_current": "A", "peak_coil_command_linear": "A", "peak_coil_current_linear": "A",
-                  "peak_current_command": "A", "peak_voltage": "V", "peak_voltage_linear": "V", "peak_flux_density": "T",
+                  "peak_current_command": "A", "peak_integral_command": "A", "peak_voltage": "V", "peak_voltage_linear": "V", "peak_flux_density": "T",
                   "peak_flux_density_linear": "T", "peak_current_rate": "A/s", "peak_current_rate_linear": "A/s"},
     "limits": "each row's own unit", "designs": "gains as gains; limits in each row's own unit",
     "inter_sample": {"peak_gap_samples": "m", "peak_gap_fine": "m", "peak_coil_samples": "A", "peak_coil_fine": "A",
@@ -72,7 +72,7 @@ EXPORT_UNITS = {
             "feedthrough": "1", "coil_limit": "A",
             "chopper": {"resistance": "V/A (R / N, per ampere-turn)", "current_low": "A", "current_high": "A", "voltage_low": "V",
                         "voltage_high": "V"}},
-    "analog": "SI of the analog states (m, m/s, A, m/s^2) and commands (A)", "closed_loop": "SI, per sample",
+    "analog": "SI of the analog states (m, m/s, A, m/s^2) and commands (A; a voltage-driven chopper's: V)", "closed_loop": "SI, per sample",
     "car": "its own map: car.units", "diagnostics": {"peak_gap_error": "m", "peak_coil_command": "A",
                                                          "peak_coil_command_unsaturated": "A",
                                                          "peak_channel_sc_current": "A", "peak_channel_voltage": "V"},
@@ -298,7 +298,7 @@ def _scenario_runs(digital: DigitalController, scenarios: dict) -> tuple[dict, d
         peaks, responses = {}, {}
         for name, sc in scenarios.items():
             responses[name] = simulate_sampled(loop, law, sc)
-            peaks[name] = _scenario_peaks(responses[name], simulate_sampled(loop, law.linear(), sc))
+            peaks[name] = _scenario_peaks(responses[name], simulate_sampled(loop, law.linear(), sc), law)
         return peaks, {name: _inter_sample_check(loop, responses[name]) for name in ("step", "gust") if name in responses}, {}
     # Every scenario and every channel's step independent of the others: on the cores (fork_map keeps their order).
     diagnostic = dict(zip(scenarios, fork_map(lambda sc: _all_modules_peaks(digital, sc), list(scenarios.values()))))
@@ -312,16 +312,17 @@ def _scenario_runs(digital: DigitalController, scenarios: dict) -> tuple[dict, d
         "scenarios": diagnostic}}
 
 
-def _scenario_peaks(response, linear) -> dict:
+def _scenario_peaks(response, linear, law) -> dict:
     """Peaks of one scenario on the module loop, the law saturating (``response``) and unsaturated (``linear``); a
-    normal-conducting magnet's "coil command" is its chopper's held command, and its voltage, flux density and current
-    rate are the loop's."""
+    normal-conducting magnet's "coil command" is its chopper's held command, its second command is named as the law
+    names it, and its voltage, flux density and current rate are the loop's (at the samples and just after every new
+    command)."""
     out = {"peak_gap_error": response.peak("gap_error")[1], "peak_coil_current": response.peak("coil_ampere_turns")[1],
            "peak_coil_command": float(np.max(np.abs(response.commands[:, 0]))),
            "peak_coil_command_linear": float(np.max(np.abs(linear.commands[:, 0]))),
            "peak_coil_current_linear": linear.peak("coil_ampere_turns")[1]}
     if "voltage" in response.names:
-        out["peak_current_command"] = float(np.max(np.abs(response.second)))
+        out[f"peak_{law.command_names[1]}"] = float(np.max(np.abs(response.second)))
         for name in ("voltage", "flux_density", "current_rate"):
             out[f"peak_{name}"], out[f"peak_{name}_linear"] = response.peak(name)[1], linear.peak(name)[1]
     else:
@@ -338,7 +339,7 @@ def _all_modules_peaks(digital: DigitalController, scenario) -> dict:
     per = len(run.response.names)
     out = {"peak_gap_error": float(np.max(np.abs(run.gap_error))), "peak_coil_command": float(np.max(np.abs(run.coil_command))),
            "peak_coil_command_unsaturated": float(np.max(np.abs(unsaturated))),
-           "samples_at_or_beyond_limit": int(np.sum(np.any(np.abs(run.coil_command) >= law.command_limit, axis=1)))}
+           "samples_at_or_beyond_limit": int(np.sum(np.any(law.saturated(run.coil_command, run.sc), axis=1)))}
     if law.chopper is None:
         out["peak_channel_sc_current"] = float(np.max(np.abs(run.response.y[:, 2::per])))
     else:

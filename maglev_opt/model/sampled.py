@@ -170,12 +170,13 @@ class ChopperLaw:
     """A normal-conducting magnet's chopper in the digital law, in deviations from the operating point (volts and
     ampere-turns, per magnet: each of a module's magnets gets the same command on its own chopper).
 
-    The outer loop's current command Ic is saturated within the coil's current range (the whole current between 0 and
-    I_max). With the chopper's inner current loop that is the command held (the chopper's current controller
-    produces and limits its own voltage, outside this law). On a voltage-driven chopper the command held is the voltage
-    dV = R Ic, saturated at the chopper's +-V_max (in deviations, -V_max - R I0 to V_max - R I0). With anti-windup the
+    With the chopper's inner current loop the command held is the outer loop's current command Ic, saturated within
+    the coil's current range (the whole current between 0 and I_max); the chopper's current controller produces and
+    limits its own voltage, outside this law. On a voltage-driven chopper the command held is the voltage dV = R Ic,
+    saturated at the chopper's +-V_max (in deviations, -V_max - R I0 to V_max - R I0) and nowhere else: the current is
+    then a state of the coil, which the loop holds (its limit is a limit row, not a clip). With anti-windup the
     integrator integrates the error the saturated command acts on: e_hat solves Kf ((1 + fb) e_hat + x3) = (W Ic')_j
-    with Ic' the current command the held command stands for (Ic_sat + (dV_sat - dV) / R on a voltage drive;
+    with Ic' the current command the held command stands for (Ic + (dV_sat - dV) / R on a voltage drive;
     :func:`_chopper_terms`).
     """
 
@@ -195,19 +196,14 @@ class ChopperLaw:
 
     @property
     def command_limit(self) -> float:
-        """The held command's headroom on the tighter side: N min(I0, I_max - I0) of the current, or V_max - R I0 (and R
-        times the current's on a voltage drive)."""
-        return (min(-self.current_low, self.current_high) if self.current_loop
-                else min(-self.voltage_low, self.voltage_high, self.resistance * -self.current_low, self.resistance * self.current_high))
+        """The held command's headroom on the tighter side: N min(I0, I_max - I0) of the current, or V_max - R I0."""
+        return min(-self.current_low, self.current_high) if self.current_loop else min(-self.voltage_low, self.voltage_high)
 
     def saturated(self, first, second) -> np.ndarray:
-        """Where the current command (or, on a voltage drive, the voltage) is at a bound of its range."""
-        current = np.asarray(first if self.current_loop else second, dtype=float)
-        out = (current <= self.current_low) | (current >= self.current_high)
-        if not self.current_loop:
-            voltage = np.asarray(first, dtype=float)
-            out |= (voltage <= self.voltage_low) | (voltage >= self.voltage_high)
-        return out
+        """Where the held command is at a bound of its range: the current command, or on a voltage drive the voltage."""
+        held = np.asarray(first, dtype=float)
+        low, high = (self.current_low, self.current_high) if self.current_loop else (self.voltage_low, self.voltage_high)
+        return (held <= low) | (held >= high)
 
     def command_map(self, Kf: float, feedthrough: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Ke, Kx, Km) of the unsaturated held command c = Ke e + Kx x3: Ic = Kf (1 + fb) e + Kf x3, or R times it."""
@@ -304,7 +300,7 @@ class ControlLaw:
 
     @property
     def signature(self) -> StepSignature:
-        """state [x3]; one input, the module's [gap, velocity, acceleration] (and current); scalar outputs."""
+        """state [x3]; one input, the module's [gap, velocity, acceleration]; scalar outputs."""
         return StepSignature(1, (("measurements", 3),), (1, 1, 1))
 
     @staticmethod
@@ -410,8 +406,7 @@ class VehicleLaw:
 
     @property
     def signature(self) -> StepSignature:
-        """state: the loops' integrators; inputs: every module's gap, velocity and acceleration (and a normal-conducting
-        magnet's current); outputs per module."""
+        """state: the loops' integrators; inputs: every module's gap, velocity and acceleration; outputs per module."""
         n, m = self.n_channels, self.n_modules
         return StepSignature(n, tuple((name, m) for name in MEASUREMENT_NAMES), (n, m, m))
 
@@ -483,11 +478,12 @@ def step_terms(law: ControlLaw | VehicleLaw, state, blocks, dtype, clip):
 
 def _chopper_terms(law, state, errors, dtype, clip):
     """:func:`step_terms` of a normal-conducting magnet's law (:class:`ChopperLaw`): per module the current command
-    Ic = (A e)_i + (A (x3 + fb e))_i saturated within the current range; held as it is (the chopper's current loop) or
-    as the voltage R Ic saturated at the chopper's limits.
+    Ic = (A e)_i + (A (x3 + fb e))_i, held saturated within the current range (the chopper's current loop) or as the
+    voltage R Ic saturated at the chopper's limits (a voltage drive: its second output is then the current command the
+    held voltage stands for, Ic + (V_sat - V) / R).
 
     With anti-windup each loop integrates e_hat = e + (W d)_j / (Kf_j (1 + fb_j)), d each module's saturation excess
-    (the held command's current less the unsaturated one: Ic_sat - Ic, plus (V_sat - V) / R on a voltage drive). That is
+    (the held command's current less the unsaturated one: Ic_sat - Ic, or (V_sat - V) / R on a voltage drive). That is
     the e_hat of Kf ((1 + fb) e_hat + x3) = (W Ic')_j, Ic' the current the held command stands for (W W^T = I), written
     as a correction of e: exactly e where nothing saturated (every difference is then an exact zero), and free of the
     cancellation of x3 that solving for e_hat directly would cost the float build."""
@@ -495,15 +491,15 @@ def _chopper_terms(law, state, errors, dtype, clip):
     r, i_lo, i_hi, v_lo, v_hi = _chopper_coefficients(law, dtype)
     integral = [_combine(row, [state[j] + fb * errors[j] for j, (_, _, _, fb, _) in enumerate(loops)], zero) for row in A]
     unsaturated = [p + q for p, q in zip((_combine(row, errors, zero) for row in A), integral)]
-    command = [clip(c, i_lo, i_hi) for c in unsaturated] if i_lo is not None else unsaturated
     if law.chopper.current_loop:
-        held, second = command, integral
-        excess = [c - u for c, u in zip(command, unsaturated)]
+        held = [clip(c, i_lo, i_hi) for c in unsaturated] if i_lo is not None else unsaturated
+        second = integral
+        excess = [h - u for h, u in zip(held, unsaturated)]
     else:
-        voltage = [r * c for c in command]
+        voltage = [r * c for c in unsaturated]
         held = [clip(v, v_lo, v_hi) for v in voltage] if v_lo is not None else voltage
-        second = command
-        excess = [(c - u) + (h - v) / r for c, u, h, v in zip(command, unsaturated, held, voltage)]
+        excess = [(h - v) / r for h, v in zip(held, voltage)]
+        second = [u + d for u, d in zip(unsaturated, excess)]
     if law.anti_windup:
         e_hat = [errors[j] + _combine(w, excess, zero) / gain for j, (w, gain) in enumerate(zip(W, _loop_gains(law, dtype)))]
     else:
@@ -637,7 +633,8 @@ class SampledLoop:
 
     @property
     def n_held(self) -> int:
-        """Commands the hold takes per sample: coil and superconducting command, or a normal-conducting magnet's voltage."""
+        """Commands the hold takes per sample: coil and superconducting command, or a normal-conducting magnet's chopper
+        command (its current command, or a voltage drive's voltage)."""
         return len(held_command_names(self.model.structure))
 
     n_commands = n_held

@@ -117,7 +117,9 @@ def export_figures(out_dir: Path, problem, result) -> list[str]:
         names += save(sample_rate_sweep(result.sweep, bounds, coil_limit, d.ampere_turns, f"{problem.name}, {result.design} design",
                                         "coil" if chopper is None else "current swing"), out_dir, "sample_rate_sweep")
     if result.anti_windup:
-        saturating = "coil saturating" if chopper is None else "chopper saturating"
+        reached = any(r.get("samples_at_or_beyond_limit") for r in result.anti_windup["runs"].values())
+        saturating = ("coil saturating" if chopper is None else "chopper saturating" if reached
+                      else "the chopper's range not reached (anti_windup.scenario says why)")
         names += save(anti_windup_step(result.anti_windup["runs"], command_series(result.law, d.ampere_turns), d.length,
                                        f"{result.anti_windup.get('scenario', {}).get('name', 'step')} at {result.sample_rate_hz:g} Hz, {saturating}, "
                                        f"{result.anti_windup['plant']}"),

@@ -136,13 +136,14 @@ def _export(result: RunResult, out: Path) -> list[FigureRecord]:
 
     names = export_figures(out, result.problem, result.export)
     nc = result.problem.section("magnet").normal_conducting
-    coil, saturating = ("current swing", "the chopper's command at its range") if nc else ("coil", "the coil saturating")
+    coil, saturating = ("current swing", "the step scaled toward the chopper's range") if nc else ("coil", "the coil saturating")
     return records(names, "export", {
         "sample_rate_sweep": f"Discrete margins and the step's unsaturated {coil} peak against the sample rate (nominal plant), "
                              "with the limits and the lowest rate meeting them",
         "anti_windup_step": f"The step irregularity with {saturating}: back-calculation anti-windup, plain integration "
-                            "and the unsaturated law" + (" (the step scaled no further than half the nominal gap of "
-                                                        "unsaturated gap error: anti_windup.scenario says why)" if nc else ""),
+                            "and the unsaturated law" + (" (no further than an unsaturated gap error of half the nominal gap: "
+                                                        "anti_windup.scenario says how far, and the runs whether the range was "
+                                                        "reached)" if nc else ""),
         "z_plane": "Eigenvalues of the discrete closed loop (nominal plant) and the unit circle"})
 
 

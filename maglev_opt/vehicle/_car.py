@@ -139,9 +139,11 @@ class Coils:
         raw_gap = self.nominal_gap - misalignment
         gap = force_gap(raw_gap, self.nominal_gap, ca.fmax)
         current = (c.inductance * c.bias_current + linkage) * gap / (c.inductance * self.nominal_gap)
-        command = ca.fmin(ca.fmax(c.bias_current + (coil_command + sc) / c.turns, 0.0), c.current_limit)
-        law = (c.resistance * current + c.inductance * c.current_bandwidth * (command - current) if c.current_loop
-               else c.resistance * command)
+        wanted = c.bias_current + (coil_command + sc) / c.turns
+        # the current loop's reference is held within the coil's range; a voltage drive's command is its voltage R Ic,
+        # limited by the chopper alone (its current is a state, held by the loop)
+        law = (c.resistance * current + c.inductance * c.current_bandwidth * (ca.fmin(ca.fmax(wanted, 0.0), c.current_limit) - current)
+               if c.current_loop else c.resistance * wanted)
         voltage = ca.fmin(ca.fmax(law, -c.voltage_limit), c.voltage_limit)
         force = force_above_preload(self.preload, current / c.bias_current, self.nominal_gap / gap)
         return {"force": force, "rates": voltage - c.resistance * current, "gap": raw_gap,

@@ -219,7 +219,9 @@ def _normal_conducting_module(structure: LoopStructure, gains, plant: OperatingP
         current = X[n] * gap / (L0 * z0)  # I = lambda / L(z)
         a = (magnet_force(K, N * current, gap) - F0 + Fd) / m
         wanted = I0 + (command_row @ X[:n] + command_d[0] * a + command_d[1] * g) / N
-        command = min(max(wanted, 0.0), i_max)
+        # the current loop's reference is held within the coil's range; a voltage drive's command is its voltage R Ic,
+        # limited by the chopper alone (its current is a state, held by the loop)
+        command = min(max(wanted, 0.0), i_max) if coil.current_loop else wanted
         law = R * current + L0 * wc * (command - current) if coil.current_loop else R * command
         voltage = min(max(law, -v_max), v_max)
         return a, voltage, current, gap, (command != wanted) or (voltage != law)
