@@ -64,13 +64,15 @@ def first_of_extreme(values, largest: bool = True, rel: float = 1e-7) -> int:
 
 SENSES = ("upper", "lower")
 
-#: Label of each kind of limit: how a key is read by people (the JSON carries the key itself as well).
+#: Label of each kind of limit: how a key is read by people (the JSON carries the key itself as well). A label is a
+#: key of summary.json too (the tuning for sampling's nlp_bounds) and part of the report's paths, which "/" separates:
+#: no "/" in a label (tests/test_results.py).
 _KIND_LABELS = {
     "gap_error": "peak gap error", "coil_current": "peak coil current", "sc_ramp_rate": "peak superconductor ramp rate",
     "coil_current_unsaturated": "peak coil current (unsaturated law)",
     # A normal-conducting magnet's limits, each on the swing from the operating point (bound: the headroom left there).
     "current_swing": "peak current swing (0 <= I <= I_max)", "voltage": "peak chopper voltage swing (V_max - R I0)",
-    "flux_density": "peak flux density swing (B_sat - B0)", "current_rate": "peak current rate (V_max - R I_max) / L(z_min)",
+    "flux_density": "peak flux density swing (B_sat - B0)", "current_rate": "peak current rate (the chopper's at I_max and z_min)",
     "Ms": "Ms", "phase_margin": "phase margin", "delay_margin": "delay margin", "gain_margin_upper": "upper gain margin",
     "gain_margin_lower": "lower gain margin", "damping": "closed-loop damping", "decay_rate": "decay rate",
     "stability": "closed-loop stability", "spectral_radius": "spectral_radius", "gain_range": "within tune.gain_range of the closed form",

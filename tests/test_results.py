@@ -112,3 +112,12 @@ def test_mirror_image_modules_that_tie_to_rounding_name_the_first():
     assert first_of_extreme([3.0 * (1 - 1e-13), 3.0, 1.0]) == 0
     assert first_of_extreme([3.0 * (1 - 1e-6), 3.0, 1.0]) == 1
     assert first_of_extreme([1.0, 0.5, 0.5 * (1 + 1e-12)], largest=False) == 1
+
+
+def test_no_limit_label_holds_the_path_separator():
+    """A limit's label is a key of summary.json (the tuning for sampling's nlp_bounds) and part of the report's data
+    paths, which "/" separates: a label with "/" in it would be read as n/a there (urban's current rate label once was)."""
+    from maglev_opt.results import _KIND_LABELS, LimitKey
+
+    assert not [label for label in _KIND_LABELS.values() if "/" in label]
+    assert "/" not in LimitKey("current_rate", "combined").label

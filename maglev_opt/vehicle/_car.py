@@ -122,8 +122,9 @@ class Magnets:
 class Coils:
     """Each normal-conducting magnet's force law and circuit: the flux linkage lambda_i = L0 I0 + state_i, the current
     I = lambda z / (L0 z0_i) (L(z) = L0 z0 / z), the force F_i (r^2 - 1) with r = (I / I0)(z0_i / gap_i), the command
-    Ic = I0 + (coil + sc) / N clipped to [0, I_max], the chopper's voltage R I + L0 wc (Ic - I) (R Ic without an inner
-    current loop) clipped to +-V_max, and lambda' = V - R I.
+    Ic = I0 + (coil + sc) / N (clipped to [0, I_max] as the current loop's reference), the chopper's voltage
+    R I + L0 wc (Ic - I) (R Ic without an inner current loop: the voltage drive, whose current is the coil's state)
+    clipped to +-V_max, and lambda' = V - R I.
 
     ``coil`` is the magnet's :class:`~maglev_opt.schema.magnet.NormalConductingCoil` (currents per turn); ``coil`` in
     the signals is the ampere-turns' swing N (I - I0), the linear car's coil_i.

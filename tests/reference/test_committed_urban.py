@@ -1,7 +1,7 @@
 """The committed third reference vehicle (results/urban, `make results`): a low-speed urban car of 20 normal-conducting
 magnets on 5 modules (issue #32), checked against its problem file and recomputed where that is cheap.
 
-The committed run took about 5 minutes on 2 cores (the vehicle stage with the 34 assumed values' sensitivities, and the
+The committed run took about 6 minutes on 2 cores (the vehicle stage with the 34 assumed values' sensitivities, and the
 export at 4 kHz), too long for the suite's reference comparison (tests/test_run_report.py, LONG_RUNS); these tests check
 what it wrote: that it is the committed problem's, every stage green, the car's eigenvalues rebuilt from the committed
 gains, the magnet's own limits at every magnet with the voltage and current limits shown and the binding one named, and
