@@ -369,8 +369,8 @@ def summary_differences(fresh: dict, reference: dict) -> list[str]:
 LONG_RUNS = {"transrapid": "its run takes 4 min (232 s on 2 cores, 119 s of it the export of 20 channels: their sampled "
                            "tuning, the sampled car and the C's proofs); tests/reference/test_committed_transrapid.py checks the "
                            "committed results",
-             "urban": "its run takes 6 min (356 s on 2 cores: 15 modal channels tuned, the 140-state car and its 34 assumed "
-                      "values' sensitivities, 183 s of it the export at 4 kHz with its tuning for sampling); "
+             "urban": "its run takes 6 min (339 s on 2 cores: 15 modal channels tuned, the 140-state car and its 34 assumed "
+                      "values' sensitivities, 162 s of it the export at 4 kHz with its tuning for sampling); "
                       "tests/reference/test_committed_urban.py checks the committed results"}
 
 

@@ -95,7 +95,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   casadi_real a72, a73, a74, a75, a76, a77, a78, a79, a80, a81, a82, a83;
   casadi_real a84, a85, a86, a87, a88;
   a00=arg[0]? arg[0][0] : 0;
-  a01=1.3306426175018568e-01;
+  a01=1.4213798524729720e-01;
   a02=5.0000000000000000e-01;
   a03=arg[1]? arg[1][0] : 0;
   a04=(a02*a03);
@@ -108,7 +108,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a07=arg[1]? arg[1][3] : 0;
   a08=(a02*a07);
   a04=(a04+a08);
-  a08=1.9267202512307346e-02;
+  a08=2.0935523981160723e-02;
   a09=arg[2]? arg[2][0] : 0;
   a10=(a02*a09);
   a11=arg[2]? arg[2][1] : 0;
@@ -122,7 +122,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(a10+a14);
   a10=(a08*a10);
   a04=(a04-a10);
-  a10=9.2806273162565625e-05;
+  a10=1.0957404109143893e-04;
   a14=arg[3]? arg[3][0] : 0;
   a15=(a02*a14);
   a16=arg[3]? arg[3][1] : 0;
@@ -136,9 +136,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a15+a19);
   a15=(a10*a15);
   a04=(a04-a15);
-  a15=2.9386664912344253e+05;
+  a15=2.4006155344219439e+05;
   a19=(a15*a04);
-  a20=-9.2514124243753857e+05;
+  a20=-2.2928738471103008e+05;
   a21=-5.0000000000000000e-01;
   a22=(a21*a03);
   a23=(a21*a05);
@@ -147,7 +147,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a22=(a22+a23);
   a23=(a02*a07);
   a22=(a22+a23);
-  a23=9.7676757686462109e-03;
+  a23=2.6648753836668784e-02;
   a24=(a21*a09);
   a25=(a21*a11);
   a24=(a24+a25);
@@ -157,7 +157,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a24=(a24+a25);
   a24=(a23*a24);
   a22=(a22-a24);
-  a24=2.3851872480349590e-05;
+  a24=1.7753902026184228e-04;
   a25=(a21*a14);
   a26=(a21*a16);
   a25=(a25+a26);
@@ -199,12 +199,12 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a03=(a03-a14);
   a14=(a25*a03);
   a19=(a19+a14);
-  a14=6.6532130875092840e-02;
+  a14=7.1068992623648602e-02;
   a18=(a14*a04);
   a18=(a00+a18);
   a18=(a15*a18);
   a17=arg[0]? arg[0][1] : 0;
-  a16=3.3114771879779278e-04;
+  a16=7.8415432105138919e-02;
   a13=(a16*a22);
   a13=(a17+a13);
   a13=(a20*a13);
@@ -246,7 +246,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a31=(a02*a27);
   a26=(a26+a31);
   a31=(a15*a04);
-  a32=9.2514124243753857e+05;
+  a32=2.2928738471103008e+05;
   a33=(a32*a22);
   a31=(a31+a33);
   a33=(a25*a03);
@@ -290,13 +290,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a35=(a37-a35);
   a38=(a02*a35);
   a26=(a26+a38);
-  a38=6.2683644696549675e+05;
+  a38=5.1424497242599860e+05;
   a26=(a26/a38);
   a04=(a04+a26);
   a04=(a01*a04);
   a00=(a00+a04);
   if (res[0]!=0) res[0][0]=a00;
-  a00=6.6229543759558555e-04;
+  a00=1.5683086421027784e-01;
   a04=(a21*a19);
   a26=(a21*a27);
   a04=(a04+a26);
@@ -304,7 +304,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=(a04+a26);
   a26=(a02*a35);
   a04=(a04+a26);
-  a26=1.8508952016990748e+06;
+  a26=4.9453410811880545e+05;
   a04=(a04/a26);
   a22=(a22+a04);
   a22=(a00*a22);
@@ -543,7 +543,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a61=(a10*a61);
   a17=(a17-a61);
   a61=(a15*a17);
-  a65=-2.9047351647425920e+05;
+  a65=-2.3739801061116994e+05;
   a66=(a21*a51);
   a67=(a21*a04);
   a66=(a66+a67);
@@ -551,7 +551,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a66=(a66+a67);
   a67=(a02*a55);
   a66=(a66+a67);
-  a67=2.4066828281859513e-02;
+  a67=2.6291987803530446e-02;
   a68=(a21*a56);
   a69=(a21*a58);
   a68=(a68+a69);
@@ -561,7 +561,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a68=(a68+a69);
   a67=(a67*a68);
   a66=(a66-a67);
-  a67=1.4480305588712825e-04;
+  a67=1.7281715566524845e-04;
   a68=(a21*a57);
   a69=(a21*a62);
   a68=(a68+a69);
@@ -604,7 +604,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a57=(a50+a57);
   a57=(a15*a57);
   a64=arg[0]? arg[0][5] : 0;
-  a63=7.4072610669542183e-02;
+  a63=7.7671467255487625e-02;
   a62=(a63*a66);
   a62=(a64+a62);
   a62=(a65*a62);
@@ -642,7 +642,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a55=(a02*a59);
   a60=(a60+a55);
   a55=(a15*a17);
-  a42=2.9047351647425920e+05;
+  a42=2.3739801061116994e+05;
   a04=(a42*a66);
   a55=(a55+a04);
   a04=(a25*a51);
@@ -691,7 +691,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a17=(a01*a17);
   a50=(a50+a17);
   if (res[0]!=0) res[0][4]=a50;
-  a50=1.4814522133908437e-01;
+  a50=1.5534293451097525e-01;
   a17=(a21*a61);
   a60=(a21*a59);
   a17=(a17+a60);
@@ -699,7 +699,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a17=(a17+a60);
   a60=(a02*a68);
   a17=(a17+a60);
-  a60=6.2397929633973970e+05;
+  a60=5.1167412483774667e+05;
   a17=(a17/a60);
   a66=(a66+a17);
   a50=(a50*a66);
@@ -938,7 +938,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(a10*a16);
   a79=(a79-a10);
   a10=(a15*a79);
-  a16=-9.2514123721154744e+05;
+  a16=-2.2928731569515736e+05;
   a85=(a21*a00);
   a86=(a21*a64);
   a85=(a85+a86);
@@ -946,7 +946,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a85=(a85+a86);
   a86=(a02*a66);
   a85=(a85+a86);
-  a86=9.7676759151193518e-03;
+  a86=2.6648763105479246e-02;
   a87=(a21*a70);
   a88=(a21*a23);
   a87=(a87+a88);
@@ -956,7 +956,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a87=(a87+a88);
   a86=(a86*a87);
   a85=(a85-a86);
-  a86=2.3851873195700668e-05;
+  a86=1.7753914376298797e-04;
   a87=(a21*a08);
   a88=(a21*a82);
   a87=(a87+a88);
@@ -999,7 +999,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a09=(a78+a09);
   a09=(a15*a09);
   a08=arg[0]? arg[0][9] : 0;
-  a84=3.3114773466762747e-04;
+  a84=7.8415414389860313e-02;
   a83=(a84*a85);
   a83=(a08+a83);
   a83=(a16*a83);
@@ -1037,7 +1037,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a80=(a02*a70);
   a07=(a07+a80);
   a80=(a15*a79);
-  a23=9.2514123721154744e+05;
+  a23=2.2928731569515736e+05;
   a66=(a23*a85);
   a80=(a80+a66);
   a66=(a25*a00);
@@ -1086,7 +1086,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(a01*a79);
   a78=(a78+a01);
   if (res[0]!=0) res[0][8]=a78;
-  a78=6.6229546933525493e-04;
+  a78=1.5683082877972063e-01;
   a01=(a21*a10);
   a79=(a21*a70);
   a01=(a01+a79);
@@ -1094,7 +1094,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a01=(a01+a79);
   a79=(a02*a26);
   a01=(a01+a79);
-  a79=1.8508951912729954e+06;
+  a79=4.9453395113946369e+05;
   a01=(a01/a79);
   a85=(a85+a01);
   a78=(a78*a85);
