@@ -100,7 +100,8 @@ def _car_limits(problem: Problem, model_name: str, entry: dict, scenario: str, n
     if gap_bound > 0:
         worst("gap_error", entry["peak_gap_error"], gap_bound, "m")
     if problem.section("magnet").normal_conducting:
-        # the magnet's own limits at every magnet, on the law unsaturated (within them nothing saturates)
+        # the magnet's own limits at every magnet, on the law unsaturated: the current the magnet carries (the law's
+        # command, which leads it, may reach its range first: the entry's saturated and samples_at_or_beyond_limit)
         from ..analysis.limits import magnet_limits
 
         for kind, bound, unit in magnet_limits(problem):

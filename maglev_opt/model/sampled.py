@@ -205,10 +205,10 @@ class ChopperLaw:
         low, high = (self.current_low, self.current_high) if self.current_loop else (self.voltage_low, self.voltage_high)
         return (held <= low) | (held >= high)
 
-    def command_map(self, Kf: float, feedthrough: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Ke, Kx, Km) of the unsaturated held command c = Ke e + Kx x3: Ic = Kf (1 + fb) e + Kf x3, or R times it."""
+    def command_map(self, Kf: float, feedthrough: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Ke, Kx) of the unsaturated held command c = Ke e + Kx x3: Ic = Kf (1 + fb) e + Kf x3, or R times it."""
         k = 1.0 if self.current_loop else self.resistance
-        return np.array([k * Kf * (1.0 + feedthrough)]), np.array([k * Kf]), np.zeros((1, 3))
+        return np.array([k * Kf * (1.0 + feedthrough)]), np.array([k * Kf])
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -280,12 +280,12 @@ class ControlLaw:
             return np.abs(np.asarray(first)) >= self.coil_limit
         return self.chopper.saturated(first, second)
 
-    def command_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Ke, Kx, Km): the unsaturated held commands c = Ke e + Kx x3 + Km y of the error e, the integrator x3 and the
-        measurements y: the hybrid's [Kf e, Kf (x3 + fb e)], or a normal-conducting magnet's voltage (:class:`ChopperLaw`)."""
+    def command_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Ke, Kx): the unsaturated held commands c = Ke e + Kx x3 of the error e and the integrator x3: the hybrid's
+        [Kf e, Kf (x3 + fb e)], or a normal-conducting magnet's chopper command (:meth:`ChopperLaw.command_map`)."""
         if self.chopper is not None:
             return self.chopper.command_map(self.Kf, self.feedthrough)
-        return np.array([self.Kf, self.Kf * self.feedthrough]), np.array([0.0, self.Kf]), np.zeros((2, 3))
+        return np.array([self.Kf, self.Kf * self.feedthrough]), np.array([0.0, self.Kf])
 
     @property
     def loops(self) -> tuple[ControlLaw]:
@@ -464,7 +464,7 @@ def step_terms(law: ControlLaw | VehicleLaw, state, blocks, dtype, clip):
     errors = [(_combine(w, gaps, zero) - Kv * _combine(w, velocities, zero)) - Ka * _combine(w, accelerations, zero)
               for w, (Ka, Kv, _, _, _) in zip(W, loops)]
     if law.chopper is not None:
-        return _chopper_terms(law, state, errors, dtype, clip)
+        return _chopper_terms(law, state, errors, (W, A, loops, zero), dtype, clip)
     coil = [_combine(row, errors, zero) for row in A]
     if limit is not None:
         coil = [clip(u, -limit, limit) for u in coil]
@@ -476,7 +476,7 @@ def step_terms(law: ControlLaw | VehicleLaw, state, blocks, dtype, clip):
     return state_next, coil, [_combine(row, integral, zero) for row in A]
 
 
-def _chopper_terms(law, state, errors, dtype, clip):
+def _chopper_terms(law, state, errors, coefficients, dtype, clip):
     """:func:`step_terms` of a normal-conducting magnet's law (:class:`ChopperLaw`): per module the current command
     Ic = (A e)_i + (A (x3 + fb e))_i, held saturated within the current range (the chopper's current loop) or as the
     voltage R Ic saturated at the chopper's limits (a voltage drive: its second output is then the current command the
@@ -486,8 +486,9 @@ def _chopper_terms(law, state, errors, dtype, clip):
     (the held command's current less the unsaturated one: Ic_sat - Ic, or (V_sat - V) / R on a voltage drive). That is
     the e_hat of Kf ((1 + fb) e_hat + x3) = (W Ic')_j, Ic' the current the held command stands for (W W^T = I), written
     as a correction of e: exactly e where nothing saturated (every difference is then an exact zero), and free of the
-    cancellation of x3 that solving for e_hat directly would cost the float build."""
-    W, A, loops, _, zero = _coefficients(law, dtype)
+    cancellation of x3 that solving for e_hat directly would cost the float build. ``coefficients``: (W, A, loops, zero)
+    of :func:`_coefficients`."""
+    W, A, loops, zero = coefficients
     r, i_lo, i_hi, v_lo, v_hi = _chopper_coefficients(law, dtype)
     integral = [_combine(row, [state[j] + fb * errors[j] for j, (_, _, _, fb, _) in enumerate(loops)], zero) for row in A]
     unsaturated = [p + q for p, q in zip((_combine(row, errors, zero) for row in A), integral)]
@@ -508,12 +509,19 @@ def _chopper_terms(law, state, errors, dtype, clip):
     return state_next, held, second
 
 
-def _chopper_coefficients(law, dtype):
-    """(R / N, current range, voltage range) of ``law.chopper`` as constants of the arithmetic; None for an unbounded range."""
-    key = ("chopper", dtype)
+def _constants(law, name: str, dtype, build):
+    """``build(c)`` kept per law, ``name`` and arithmetic: ``c`` makes a Python float a constant of the arithmetic
+    (``dtype`` scalars, or Python floats for CasADi, ``dtype`` None)."""
+    key = (name, dtype)
     found = law._coefficients.get(key)
     if found is None:
-        c = (lambda v: dtype(v)) if dtype is not None else float
+        found = law._coefficients[key] = build((lambda v: dtype(v)) if dtype is not None else float)
+    return found
+
+
+def _chopper_coefficients(law, dtype):
+    """(R / N, current range, voltage range) of ``law.chopper`` as constants of the arithmetic; None for an unbounded range."""
+    def build(c):
         ch = law.chopper
 
         def bound(v):
@@ -522,34 +530,28 @@ def _chopper_coefficients(law, dtype):
         found = (c(ch.resistance), bound(ch.current_low), bound(ch.current_high), bound(ch.voltage_low), bound(ch.voltage_high))
         if (found[1] is None) != (found[2] is None) or (found[3] is None) != (found[4] is None):
             raise ValueError("a chopper's current and voltage ranges are bounded on both sides or on neither")
-        law._coefficients[key] = found
-    return found
+        return found
+
+    return _constants(law, "chopper", dtype, build)
 
 
 def _loop_gains(law, dtype):
     """Kf (1 + fb) of each loop, as constants of the arithmetic: the current command per unit of error."""
-    key = ("loop gains", dtype)
-    found = law._coefficients.get(key)
-    if found is None:
-        c = (lambda v: dtype(v)) if dtype is not None else float
-        found = [c(ch.Kf * (1.0 + ch.feedthrough)) for ch in law.loops]
-        law._coefficients[key] = found
-    return found
+    return _constants(law, "loop gains", dtype, lambda c: [c(ch.Kf * (1.0 + ch.feedthrough)) for ch in law.loops])
 
 
 def _coefficients(law, dtype):
     """(W, A = W^T diag(Kf), per loop (Ka, Kv, Kf, feedthrough, increment), the coil limit or None, zero) as constants of
     the arithmetic: ``dtype`` scalars, or Python floats for CasADi (``dtype`` None). Kept per law and arithmetic."""
-    found = law._coefficients.get(dtype)
-    if found is None:
-        c = (lambda v: dtype(v)) if dtype is not None else float
-        rows = law.rows
-        W = [[c(w) for w in row] for row in rows]
-        A = [[c(float(rows[j, i]) * ch.Kf) for j, ch in enumerate(law.loops)] for i in range(rows.shape[1])]
-        loops = [tuple(c(getattr(ch, k)) for k in ("Ka", "Kv", "Kf", "feedthrough", "increment")) for ch in law.loops]
-        found = (W, A, loops, c(law.coil_limit) if math.isfinite(law.coil_limit) else None, c(0.0))
-        law._coefficients[dtype] = found
-    return found
+    return _constants(law, "coefficients", dtype, lambda c: _build_coefficients(law, c))
+
+
+def _build_coefficients(law, c):
+    rows = law.rows
+    W = [[c(w) for w in row] for row in rows]
+    A = [[c(float(rows[j, i]) * ch.Kf) for j, ch in enumerate(law.loops)] for i in range(rows.shape[1])]
+    loops = [tuple(c(getattr(ch, k)) for k in ("Ka", "Kv", "Kf", "feedthrough", "increment")) for ch in law.loops]
+    return W, A, loops, c(law.coil_limit) if math.isfinite(law.coil_limit) else None, c(0.0)
 
 
 def _numeric_step(law, state, blocks, dtype):
@@ -679,12 +681,12 @@ class SampledLoop:
         E_x, E_w = M @ Y_x, M @ Dm_w
         # error the controller uses: measured (closed) or injected (broken)
         e_x, e_w, e_in = (np.zeros((1, N)), np.zeros((1, 2)), np.ones((1, 1))) if broken else (E_x, E_w, np.zeros((1, 1)))
-        # command c_k = Ke e + Kx x3 + Km y (the hybrid's [Kf e, Kf (x3 + fb e)]; a chopper's voltage)
+        # command c_k = Ke e + Kx x3 (the hybrid's [Kf e, Kf (x3 + fb e)]; a chopper's command)
         x3 = np.zeros((1, N))
         x3[0, n] = 1.0
-        Ke, Kx, Km = law.command_map()
-        c_x = Ke[:, None] * e_x + Kx[:, None] * x3 + Km @ Y_x
-        c_w = Ke[:, None] * e_w + Km @ Dm_w
+        Ke, Kx = law.command_map()
+        c_x = Ke[:, None] * e_x + Kx[:, None] * x3
+        c_w = Ke[:, None] * e_w
         c_e = Ke[:, None] * e_in
         A = np.zeros((N, N))
         Bw, Bs, Be = np.zeros((N, 2)), np.zeros((N, 2)), np.zeros((N, 1))
@@ -734,10 +736,8 @@ class SampledLoop:
             late[:, j:j + nh] = np.eye(nh)
         x_s, w_s = np.zeros((n, dim)), np.zeros((2, dim))
         w_s[:, N:N + 2] = np.eye(2)
-        if self.split > 0:
-            Phi_e, G_e, _ = zoh_input_matrices(self.A, self.B[:, :nh], self.split, 0.0)
-            Gv_e, Gs_e = foh_input_matrices(self.A, self.B[:, nh:], self.split)
-            x_s[:, :n], x_s[:, last], x_s[:, N:N + 2], x_s[:, N + 2:] = Phi_e, G_e, Gv_e, Gs_e
+        if self.split_maps is not None:
+            x_s[:, :n], x_s[:, last], x_s[:, N:N + 2], x_s[:, N + 2:] = self.split_maps
             w_s[:, N + 2:] = self.split * np.eye(2)
         else:
             x_s[:, :n] = np.eye(n)
@@ -910,11 +910,15 @@ class ChannelLoops:
             return np.vstack([get(lp) for lp in self.loops])
 
         nh = self.n_held
-        return {"Cm": diag(lambda lp: lp.Cm), "Dm_u": diag(lambda lp: lp.Dm[:, :nh]), "Dm_w": shared(lambda lp: lp.Dm[:, nh:]),
-                "Co": diag(lambda lp: lp.Co), "Do_u": diag(lambda lp: lp.Do[:, :nh]), "Do_w": shared(lambda lp: lp.Do[:, nh:]),
-                "Phi": diag(lambda lp: lp.Phi), "Gamma_early": diag(lambda lp: lp.Gamma_early),
-                "Gamma_late": diag(lambda lp: lp.Gamma_late), "Gw_value": shared(lambda lp: lp.Gw_value),
-                "Gw_slope": shared(lambda lp: lp.Gw_slope)}
+        stacked = {"Cm": diag(lambda lp: lp.Cm), "Dm_u": diag(lambda lp: lp.Dm[:, :nh]), "Dm_w": shared(lambda lp: lp.Dm[:, nh:]),
+                   "Co": diag(lambda lp: lp.Co), "Do_u": diag(lambda lp: lp.Do[:, :nh]), "Do_w": shared(lambda lp: lp.Do[:, nh:]),
+                   "Phi": diag(lambda lp: lp.Phi), "Gamma_early": diag(lambda lp: lp.Gamma_early),
+                   "Gamma_late": diag(lambda lp: lp.Gamma_late), "Gw_value": shared(lambda lp: lp.Gw_value),
+                   "Gw_slope": shared(lambda lp: lp.Gw_slope)}
+        if self.loops[0].split_maps is not None:  # the channels share the split (__post_init__)
+            stacked.update({"split_Phi": diag(lambda lp: lp.split_maps[0]), "split_early": diag(lambda lp: lp.split_maps[1]),
+                            "split_value": shared(lambda lp: lp.split_maps[2]), "split_slope": shared(lambda lp: lp.split_maps[3])})
+        return stacked
 
     def measure(self, x, held, w):
         """Every channel's :meth:`SampledLoop.measure` on its slice of the analog state and of the held commands."""
@@ -931,21 +935,16 @@ class ChannelLoops:
 
     def right_limit(self, x, early, late, w, slope):
         """Every channel's :meth:`SampledLoop.right_limit`, side by side."""
-        from scipy.linalg import block_diag
-
-        first = self.loops[0]
-        if first.split_maps is not None:
-            Phi_e = block_diag(*[lp.split_maps[0] for lp in self.loops])
-            G_e = block_diag(*[lp.split_maps[1] for lp in self.loops])
-            Gv_e, Gs_e = (np.vstack([lp.split_maps[i] for lp in self.loops]) for i in (2, 3))
-            x = Phi_e @ x + G_e @ early + Gv_e @ w + Gs_e @ slope
-            w = w + first.split * slope
+        m = self._stacked
+        if "split_Phi" in m:
+            x = m["split_Phi"] @ x + m["split_early"] @ early + m["split_value"] @ w + m["split_slope"] @ slope
+            w = w + self.loops[0].split * slope
         return self.outputs(x, late, w)
 
     def module_step(self, step):
-        """``step(state, gaps, velocities, accelerations) -> (state_next, coil, sc)`` of all modules as a step
-        of the channels: ``(state, channel measurements) -> (state_next, W coil, W sc)``
-        (W voltage, W current command))."""
+        """``step(state, gaps, velocities, accelerations) -> (state_next, first, second)`` of all modules (the hybrid's
+        coil and superconducting commands, or a chopper's two) as a step of the channels: ``(state, channel measurements)
+        -> (state_next, W first, W second)``."""
         W, per = self.rows, self.loops[0].n_measurements
 
         def channel_step(state, measurements):
